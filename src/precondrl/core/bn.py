@@ -1,0 +1,617 @@
+"""The precondition Bayesian network (paper section 3.1), deterministic case.
+
+States x_i -> boolean predicates phi_j -> subgoals sigma_k -> one legality rule rho_a per
+structural action. Everything else that the env accepts is navigation. This object is the one
+source of truth: masks, gates, SL labels, traces and explanations are all derived from it.
+
+Example:
+    >>> import numpy as np
+    >>> bn = PreconditionBN(
+    ...     n_actions=3,
+    ...     states=[State("x", lambda obs: obs[..., 0])],
+    ...     predicates=[Predicate("near", ("x",), lambda x: x < 1.0)],
+    ...     subgoals=[Subgoal("done", "near", latch=True)],
+    ...     structural=[StructuralAction("grab", 2, "near & ~done")],
+    ... )
+    >>> bn.navigation
+    (0, 1)
+    >>> ev = bn.evaluate(np.array([0.5]))   # near holds, so "done" holds and grab is illegal
+    >>> ev.values(), ev.legal_names, ev.active_subgoal_name
+    ({'near': True, 'done': True}, (), None)
+    >>> bn.evaluate(np.array([2.0])).action_mask.tolist()
+    [True, True, False]
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from precondrl.core.errors import BNValidationError, CycleError, UnknownNameError
+from precondrl.core.rules import Rule, parse_rule
+
+__all__ = [
+    "State",
+    "Predicate",
+    "Subgoal",
+    "StructuralAction",
+    "PreconditionBN",
+    "Evaluation",
+    "BatchEvaluation",
+    "SubgoalTracker",
+    "Explanation",
+]
+
+
+@dataclass(frozen=True)
+class State:
+    """A state node x_i: a named, cheap function of the observation.
+
+    Args:
+        name: unique node name.
+        fn: ``obs -> value``. Write it with ``obs[..., i]`` style indexing so the same function
+            also works on a stacked batch of observations (used by ``evaluate_batch``).
+        source: ``"obs"`` (default) or ``"env"`` to read the unwrapped env instead, for domains
+            whose observation lacks a quantity. ``"env"`` states cannot be batch-evaluated.
+        doc: one line for spec cards and drawings.
+    """
+
+    name: str
+    fn: Callable[[Any], Any]
+    source: Literal["obs", "env"] = "obs"
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Predicate:
+    """A boolean predicate phi_j over its parent states: ``fn(*parent_values) -> bool``."""
+
+    name: str
+    parents: tuple[str, ...]
+    fn: Callable[..., Any]
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Subgoal:
+    """An ordered task milestone sigma_k, a rule over predicates and other subgoals.
+
+    ``latch=True`` keeps the subgoal true for the rest of the episode once it held (needed under
+    partial observability: an opened door stays opened when it leaves the view).
+    """
+
+    name: str
+    rule: str | Rule
+    latch: bool = False
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class StructuralAction:
+    """A structural action with its legality rule rho_a.
+
+    Args:
+        name: unique name (several structural actions may share one env action id, e.g.
+            ``pickup_key`` and ``pickup_ball`` both use MiniGrid's ``pickup``).
+        action: the env action id it executes.
+        rule: boolean expression over predicate and subgoal names.
+        serves: the subgoal this action advances; when set, the gates only auto-fire it while
+            that subgoal is the active one (g*).
+    """
+
+    name: str
+    action: int
+    rule: str | Rule
+    serves: str | None = None
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """phi(s), sigma(s), rho(s) and g* for one observation. Arrays are read-only."""
+
+    predicates: np.ndarray
+    subgoals: np.ndarray
+    legal: np.ndarray
+    active_subgoal: int
+    key: int
+    bn: PreconditionBN = field(repr=False, compare=False)
+
+    @property
+    def bits(self) -> tuple[bool, ...]:
+        """Predicates then subgoals, the layout rules are compiled against."""
+        return tuple(bool(b) for b in np.concatenate([self.predicates, self.subgoals]))
+
+    def values(self) -> dict[str, bool]:
+        """Predicate and subgoal values by name."""
+        names = self.bn.predicate_names + self.bn.subgoal_names
+        return dict(zip(names, self.bits, strict=True))
+
+    @property
+    def active_subgoal_name(self) -> str | None:
+        """Name of g*, or None once every subgoal holds."""
+        names = self.bn.subgoal_names
+        return names[self.active_subgoal] if self.active_subgoal < len(names) else None
+
+    @property
+    def legal_names(self) -> tuple[str, ...]:
+        return tuple(sa.name for sa, ok in zip(self.bn.structural, self.legal, strict=True) if ok)
+
+    @property
+    def action_mask(self) -> np.ndarray:
+        """Legality over the env's full action space (read-only, cached per predicate state)."""
+        return self.bn.mask_for_key(self.key, self.legal)
+
+    @property
+    def features(self) -> np.ndarray:
+        """concat(phi, sigma) as float32, the SL head's input."""
+        return np.concatenate([self.predicates, self.subgoals]).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class BatchEvaluation:
+    """phi, sigma, rho and g* for N observations: shapes (N, k), (N, m), (N, |A_struct|), (N,)."""
+
+    predicates: np.ndarray
+    subgoals: np.ndarray
+    legal: np.ndarray
+    active_subgoal: np.ndarray
+    action_mask: np.ndarray
+
+
+class SubgoalTracker:
+    """Latched subgoal memory for one env (shape ``(m,)``) or N envs (shape ``(N, m)``)."""
+
+    def __init__(self, n_subgoals: int, n_envs: int | None = None) -> None:
+        shape = (n_subgoals,) if n_envs is None else (n_envs, n_subgoals)
+        self.latched = np.zeros(shape, dtype=bool)
+
+    def reset(self, index: int | np.ndarray | None = None) -> None:
+        """Forget every latch (or those of the envs in ``index``)."""
+        if index is None:
+            self.latched[...] = False
+        else:
+            self.latched[index] = False
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """Why an action is legal or not, in terms of its rule's parents."""
+
+    action: int
+    kind: Literal["navigation", "structural", "inert"]
+    legal: bool
+    rules: tuple[tuple[str, str, bool, tuple[tuple[str, bool], ...]], ...]
+    active_subgoal: str | None
+
+    def __str__(self) -> str:
+        if self.kind == "navigation":
+            return f"action {self.action} is navigation: always legal, never gated"
+        if self.kind == "inert":
+            return f"action {self.action} is neither navigation nor structural: masked out"
+        lines = [f"action {self.action} is {'LEGAL' if self.legal else 'ILLEGAL'} (g* = {self.active_subgoal})"]
+        for name, text, ok, lits in self.rules:
+            held = ", ".join(f"{n}={'T' if v else 'F'}" for n, v in lits)
+            lines.append(f"  {name}: {text!r} is {'true' if ok else 'false'} because {held}")
+        return "\n".join(lines)
+
+
+def _suggest(name: str, known: Iterable[str]) -> str:
+    close = difflib.get_close_matches(name, list(known), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class PreconditionBN:
+    """A deterministic precondition BN for one env; validated at construction.
+
+    Args:
+        n_actions: size of the env's Discrete action space.
+        states, predicates, subgoals, structural: the nodes (see the node classes).
+        navigation: the navigation action ids; default every id that is not structural.
+            Ids that are neither are "inert" (masked out by SE and ``action_masks()``).
+        noop_action: an id with no effect, used by SV to replace a blocked structural action.
+        action_names: optional names of the env's actions, for traces and drawings.
+        name: the BN's name.
+
+    Raises:
+        BNValidationError: (or a subclass) naming the node and the fix.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_actions: int,
+        states: Sequence[State],
+        predicates: Sequence[Predicate],
+        subgoals: Sequence[Subgoal] = (),
+        structural: Sequence[StructuralAction],
+        navigation: Sequence[int] | None = None,
+        noop_action: int | None = None,
+        action_names: Sequence[str] | None = None,
+        name: str = "bn",
+    ) -> None:
+        self.name = name
+        if not isinstance(n_actions, int | np.integer) or n_actions < 1:
+            raise BNValidationError(f"n_actions must be a positive int, got {n_actions!r}")
+        self.n_actions = int(n_actions)
+        self.states = tuple(states)
+        self.predicates = tuple(predicates)
+        self.subgoals = tuple(subgoals)
+        self.structural = tuple(structural)
+        self.action_names = tuple(action_names) if action_names is not None else tuple(
+            f"a{i}" for i in range(self.n_actions)
+        )
+        self._check_names()
+        self._check_actions(navigation, noop_action)
+        self.state_names = tuple(s.name for s in self.states)
+        self.predicate_names = tuple(p.name for p in self.predicates)
+        self.subgoal_names = tuple(g.name for g in self.subgoals)
+        self._state_index = {n: i for i, n in enumerate(self.state_names)}
+        self._pred_parent_idx = tuple(tuple(self._state_index[p] for p in pr.parents) for pr in self.predicates)
+        self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
+        self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
+        self.rules = tuple(parse_rule(sa.rule) for sa in self.structural)
+        self._check_rule_names()
+        self._subgoal_order = self._topological_subgoals()
+        self._compiled_subgoals = tuple(r.compile(self._bit_index) for r in self.subgoal_rules)
+        self._compiled_rules = tuple(r.compile(self._bit_index) for r in self.rules)
+        self._latch = np.array([g.latch for g in self.subgoals], dtype=bool)
+        self._serves = tuple(
+            None if sa.serves is None else self.subgoal_names.index(sa.serves) for sa in self.structural
+        )
+        self._struct_action = np.array([sa.action for sa in self.structural], dtype=np.int64)
+        self._base_mask = np.zeros(self.n_actions, dtype=bool)
+        self._base_mask[list(self.navigation)] = True
+        self._mask_cache: dict[int, np.ndarray] = {}
+        self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int]] = {}
+
+    # ---------------------------------------------------------------- validation
+    def _check_names(self) -> None:
+        seen: dict[str, str] = {}
+        for kind, nodes in (
+            ("state", self.states),
+            ("predicate", self.predicates),
+            ("subgoal", self.subgoals),
+            ("structural action", self.structural),
+        ):
+            for node in nodes:
+                if not isinstance(node.name, str) or not node.name.isidentifier():
+                    raise BNValidationError(
+                        f"{kind} name {node.name!r} must be an identifier (letters, digits, '_') so rules can name it"
+                    )
+                if node.name in seen:
+                    raise BNValidationError(
+                        f"name {node.name!r} is declared twice (as {seen[node.name]} and as {kind}); names must be unique"
+                    )
+                seen[node.name] = kind
+        for st in self.states:
+            if st.source not in ("obs", "env"):
+                raise BNValidationError(f"state {st.name!r}: source must be 'obs' or 'env', got {st.source!r}")
+            if not callable(st.fn):
+                raise BNValidationError(f"state {st.name!r}: fn must be callable")
+        state_names = {s.name for s in self.states}
+        for pr in self.predicates:
+            if not callable(pr.fn):
+                raise BNValidationError(f"predicate {pr.name!r}: fn must be callable")
+            if isinstance(pr.parents, str):
+                raise BNValidationError(
+                    f"predicate {pr.name!r}: parents must be a tuple of state names, got the string {pr.parents!r}; "
+                    f"write ({pr.parents!r},)"
+                )
+            for p in pr.parents:
+                if p not in state_names:
+                    raise UnknownNameError(
+                        f"predicate {pr.name!r} has parent {p!r}, which is not a state{_suggest(p, state_names)}; "
+                        "declare it as a State or fix the name"
+                    )
+        if not self.structural:
+            raise BNValidationError("the BN declares no structural action; a BN without one gates nothing")
+
+    def _check_actions(self, navigation: Sequence[int] | None, noop_action: int | None) -> None:
+        n = self.n_actions
+        if len(self.action_names) != n:
+            raise BNValidationError(f"action_names has {len(self.action_names)} entries, n_actions is {n}")
+        struct_ids = set()
+        for sa in self.structural:
+            if sa.rule is None:
+                raise BNValidationError(f"structural action {sa.name!r} has no rule; give it one, e.g. 'true'")
+            if not isinstance(sa.action, int | np.integer) or not 0 <= sa.action < n:
+                raise BNValidationError(
+                    f"structural action {sa.name!r}: action id {sa.action!r} is out of range for n_actions={n}"
+                )
+            struct_ids.add(int(sa.action))
+        if navigation is None:
+            nav = tuple(i for i in range(n) if i not in struct_ids)
+        else:
+            nav = tuple(int(a) for a in navigation)
+            for a in nav:
+                if not 0 <= a < n:
+                    raise BNValidationError(f"navigation action {a} is out of range for n_actions={n}")
+                if a in struct_ids:
+                    names = [sa.name for sa in self.structural if sa.action == a]
+                    raise BNValidationError(
+                        f"action {a} is declared both navigation and structural ({', '.join(names)}); "
+                        "remove it from one of them"
+                    )
+            if len(set(nav)) != len(nav):
+                raise BNValidationError(f"navigation lists an action twice: {list(nav)}")
+        if not nav:
+            raise BNValidationError(
+                "the BN has no navigation action: the SE policy would have nothing to choose and a mask could be "
+                "empty; declare at least one navigation action"
+            )
+        if noop_action is not None:
+            if not 0 <= noop_action < n:
+                raise BNValidationError(f"noop_action {noop_action} is out of range for n_actions={n}")
+            if noop_action in struct_ids:
+                raise BNValidationError(f"noop_action {noop_action} is a structural action; pick an inert action")
+        self.navigation: tuple[int, ...] = nav
+        self.structural_ids: tuple[int, ...] = tuple(sorted(struct_ids))
+        self.inert: tuple[int, ...] = tuple(i for i in range(n) if i not in struct_ids and i not in nav)
+        self.noop_action = noop_action
+
+    def _check_rule_names(self) -> None:
+        preds, subs = set(self.predicate_names), set(self.subgoal_names)
+        known = preds | subs
+        for g, rule in zip(self.subgoals, self.subgoal_rules, strict=True):
+            for n in rule.names():
+                if n not in known:
+                    raise UnknownNameError(
+                        f"subgoal {g.name!r}: rule {str(rule)!r} names {n!r}, which is neither a predicate nor a "
+                        f"subgoal{_suggest(n, known)}"
+                    )
+        for sa, rule in zip(self.structural, self.rules, strict=True):
+            for n in rule.names():
+                if n not in known:
+                    raise UnknownNameError(
+                        f"structural action {sa.name!r}: rule {str(rule)!r} names {n!r}, which is neither a "
+                        f"predicate nor a subgoal{_suggest(n, known)}"
+                    )
+            if sa.serves is not None and sa.serves not in subs:
+                raise UnknownNameError(
+                    f"structural action {sa.name!r} serves {sa.serves!r}, which is not a subgoal{_suggest(sa.serves, subs)}"
+                )
+
+    def _topological_subgoals(self) -> tuple[int, ...]:
+        idx = {n: i for i, n in enumerate(self.subgoal_names)}
+        deps = [sorted(idx[n] for n in r.names() if n in idx) for r in self.subgoal_rules]
+        order: list[int] = []
+        state = [0] * len(deps)  # 0 new, 1 on stack, 2 done
+
+        def visit(i: int, path: list[int]) -> None:
+            if state[i] == 2:
+                return
+            if state[i] == 1:
+                cyc = path[path.index(i):] + [i]
+                raise CycleError(
+                    "subgoals form a cycle: " + " -> ".join(self.subgoal_names[j] for j in cyc)
+                    + "; a subgoal may depend only on predicates and subgoals that do not depend on it"
+                )
+            state[i] = 1
+            for d in deps[i]:
+                visit(d, path + [i])
+            state[i] = 2
+            order.append(i)
+
+        for i in range(len(deps)):
+            visit(i, [])
+        return tuple(order)
+
+    # ---------------------------------------------------------------- structure
+    @property
+    def n_predicates(self) -> int:
+        return len(self.predicates)
+
+    @property
+    def n_subgoals(self) -> int:
+        return len(self.subgoals)
+
+    @property
+    def feature_dim(self) -> int:
+        """Length of concat(phi, sigma)."""
+        return len(self.predicates) + len(self.subgoals)
+
+    def kind_of(self, action: int) -> Literal["navigation", "structural", "inert"]:
+        if action in self.structural_ids:
+            return "structural"
+        return "navigation" if action in self.navigation else "inert"
+
+    def new_tracker(self, n_envs: int | None = None) -> SubgoalTracker:
+        return SubgoalTracker(len(self.subgoals), n_envs)
+
+    def rule_text(self, i: int) -> str:
+        return str(self.rules[i])
+
+    def edges(self) -> list[tuple[str, str]]:
+        """Parent -> child edges of the DAG (states, predicates, subgoals, actions)."""
+        out = [(p, pr.name) for pr in self.predicates for p in pr.parents]
+        for g, r in zip(self.subgoals, self.subgoal_rules, strict=True):
+            out += [(n, g.name) for n in sorted(r.names())]
+        for sa, r in zip(self.structural, self.rules, strict=True):
+            out += [(n, sa.name) for n in sorted(r.names())]
+        return out
+
+    # ---------------------------------------------------------------- evaluation
+    def _state_values(self, obs: Any, env: Any) -> list[Any]:
+        out = []
+        for st in self.states:
+            if st.source == "env":
+                if env is None:
+                    raise BNValidationError(
+                        f"state {st.name!r} reads the env (source='env'); pass env= to evaluate()"
+                    )
+                out.append(st.fn(env.unwrapped))
+            else:
+                out.append(st.fn(obs))
+        return out
+
+    def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int
+    ]:
+        """Subgoals, rho, g* from predicate bits and latches; memoised (a handful of distinct keys)."""
+        lat = tuple(bool(x) for x in latched) if latched is not None else ()
+        key = hash((pbits, lat))
+        hit = self._eval_cache.get(key)
+        if hit is not None and hit[4] == pbits + lat:
+            return hit
+        k = len(pbits)
+        bits = list(pbits) + [False] * len(self.subgoals)
+        for j in self._subgoal_order:
+            v = self._compiled_subgoals[j](bits)
+            if latched is not None and self._latch[j] and lat[j]:
+                v = True
+            bits[k + j] = v
+        legal = np.array([f(bits) for f in self._compiled_rules], dtype=bool)
+        sub = np.array(bits[k:], dtype=bool)
+        pred = np.array(pbits, dtype=bool)
+        for a in (legal, sub, pred):
+            a.flags.writeable = False
+        unmet = np.flatnonzero(~sub)
+        g = int(unmet[0]) if unmet.size else len(self.subgoals)
+        out = (pred, sub, legal, g, pbits + lat, hash((pbits, tuple(bits[k:]))))
+        if len(self._eval_cache) < 65536:
+            self._eval_cache[key] = out
+        return out
+
+    def evaluate(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> Evaluation:
+        """Evaluate phi(s), sigma(s), rho(s) and g* for one observation.
+
+        Args:
+            obs: one observation.
+            env: the env, needed only by states with ``source="env"``.
+            tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
+        """
+        vals = self._state_values(obs, env)
+        pbits = tuple(
+            bool(pr.fn(*[vals[i] for i in idx])) for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
+        )
+        latched = tracker.latched if tracker is not None else None
+        pred, sub, legal, g, _, key = self._from_predicates(pbits, latched)
+        if tracker is not None:
+            np.logical_or(tracker.latched, sub & self._latch, out=tracker.latched)
+        return Evaluation(pred, sub, legal, g, key, self)
+
+    def evaluate_batch(
+        self, obs: Any, *, tracker: SubgoalTracker | None = None, n: int | None = None
+    ) -> BatchEvaluation:
+        """Evaluate N stacked observations at once (vector envs); no Python loop over envs per rule.
+
+        Args:
+            obs: a batch (array or dict of arrays with a leading axis N).
+            tracker: a ``SubgoalTracker(m, N)``, read and updated in place.
+            n: batch size, when it cannot be read off ``obs``.
+        """
+        if any(st.source == "env" for st in self.states):
+            raise BNValidationError("evaluate_batch cannot read env states (source='env'); evaluate one env at a time")
+        vals = [st.fn(obs) for st in self.states]
+        cols = [
+            np.asarray(pr.fn(*[vals[i] for i in idx]), dtype=bool)
+            for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
+        ]
+        if n is None:
+            n = int(np.shape(cols[0])[0]) if cols and np.ndim(cols[0]) else 1
+        k, m = len(self.predicates), len(self.subgoals)
+        bits = np.zeros((n, k + m), dtype=bool)
+        for j, c in enumerate(cols):
+            bits[:, j] = np.broadcast_to(c.reshape(-1) if c.ndim else c, (n,))
+        latched = tracker.latched if tracker is not None else None
+        for j in self._subgoal_order:
+            v = self.subgoal_rules[j].evaluate_batch(bits, self._bit_index)
+            if latched is not None and self._latch[j]:
+                v = v | latched[:, j]
+            bits[:, k + j] = v
+        legal = np.stack([r.evaluate_batch(bits, self._bit_index) for r in self.rules], axis=1)
+        sub = bits[:, k:]
+        if tracker is not None:
+            np.logical_or(tracker.latched, sub & self._latch, out=tracker.latched)
+        unmet = ~sub
+        g = np.where(unmet.any(axis=1), unmet.argmax(axis=1), m)
+        mask = np.tile(self._base_mask, (n, 1))
+        for a in self.structural_ids:
+            mask[:, a] = legal[:, self._struct_action == a].any(axis=1)
+        return BatchEvaluation(bits[:, :k], sub, legal, g, mask)
+
+    def mask_for_key(self, key: int, legal: np.ndarray) -> np.ndarray:
+        hit = self._mask_cache.get(key)
+        if hit is None:
+            hit = self._base_mask.copy()
+            for i, ok in enumerate(legal):
+                if ok:
+                    hit[self._struct_action[i]] = True
+            hit.flags.writeable = False
+            if len(self._mask_cache) < 65536:
+                self._mask_cache[key] = hit
+        return hit
+
+    def action_mask(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> np.ndarray:
+        """Legality over the full action space (navigation always legal, inert never)."""
+        return self.evaluate(obs, env=env, tracker=tracker).action_mask
+
+    # ---------------------------------------------------------------- explanation
+    def explain(self, action: int, obs: Any | Evaluation, *, env: Any = None) -> Explanation:
+        """Which parents held and why ``action`` is legal or not.
+
+        Example:
+            ``print(bn.explain(5, obs))`` ->
+            ``action 5 is ILLEGAL ... toggle_door: 'front_is_locked_door & carrying_key' is false because ...``
+        """
+        self.check_action(action)
+        ev = obs if isinstance(obs, Evaluation) else self.evaluate(obs, env=env)
+        kind = self.kind_of(action)
+        values = ev.values()
+        rules = tuple(
+            (sa.name, str(r), bool(ev.legal[i]), tuple(r.literals(values)))
+            for i, (sa, r) in enumerate(zip(self.structural, self.rules, strict=True))
+            if sa.action == action
+        )
+        legal = kind == "navigation" or any(ok for _, _, ok, _ in rules)
+        return Explanation(int(action), kind, legal, rules, ev.active_subgoal_name)
+
+    def check_action(self, action: Any) -> int:
+        """Validate an env action id and return it as int.
+
+        Raises:
+            InvalidActionError: not an int in ``[0, n_actions)``.
+        """
+        from precondrl.core.errors import InvalidActionError
+
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            raise InvalidActionError(f"action {action!r} is not an integer action id") from None
+        if a != action or not 0 <= a < self.n_actions:
+            raise InvalidActionError(f"action {action!r} is out of range: valid ids are 0..{self.n_actions - 1}")
+        return a
+
+    # ---------------------------------------------------------------- drawing
+    def to_dot(self) -> str:
+        """Graphviz DOT source styled like the paper's Figure 1."""
+        from precondrl.core.draw import to_dot
+
+        return to_dot(self)
+
+    def render(self, path: str) -> str:
+        """Draw the BN to ``path`` (.png or .svg); uses graphviz when installed, else matplotlib."""
+        from precondrl.core.draw import render
+
+        return render(self, path)
+
+    def spec(self) -> Mapping[str, Any]:
+        """A JSON-able description of the BN (for run configs and docs)."""
+        return {
+            "name": self.name,
+            "n_actions": self.n_actions,
+            "navigation": list(self.navigation),
+            "inert": list(self.inert),
+            "states": [s.name for s in self.states],
+            "predicates": {p.name: list(p.parents) for p in self.predicates},
+            "subgoals": {g.name: {"rule": str(r), "latch": g.latch} for g, r in zip(self.subgoals, self.subgoal_rules, strict=True)},
+            "structural": {
+                sa.name: {"action": sa.action, "rule": str(r), "serves": sa.serves}
+                for sa, r in zip(self.structural, self.rules, strict=True)
+            },
+        }

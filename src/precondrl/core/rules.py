@@ -1,0 +1,297 @@
+"""Boolean rule expressions over predicate and subgoal names.
+
+A rule such as ``"fingers_open & ~holding & reached"`` is tokenised and parsed into a small
+AST (never ``eval``-ed), so it can be validated against the BN, printed, traced and
+evaluated either on one assignment or on a whole batch of them with one numpy operation per
+node.
+
+Grammar (lowest precedence first)::
+
+    expr := term (("|" | "or") term)*
+    term := factor (("&" | "and") factor)*
+    factor := ("~" | "!" | "not") factor | "(" expr ")" | "true" | "false" | NAME
+
+Example:
+    >>> r = parse_rule("a & ~(b | c)")
+    >>> r.evaluate({"a": True, "b": False, "c": False})
+    True
+    >>> str(r)
+    'a & ~(b | c)'
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from precondrl.core.errors import RuleSyntaxError
+
+__all__ = ["Rule", "Var", "Not", "And", "Or", "Const", "parse_rule"]
+
+Bits = Sequence[bool]
+
+
+class Rule:
+    """Base class of rule AST nodes."""
+
+    def names(self) -> frozenset[str]:
+        """Every name the rule reads."""
+        raise NotImplementedError
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """Evaluate on one assignment of names to booleans."""
+        raise NotImplementedError
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """Return a closure that evaluates the rule on a bit vector laid out by ``index``."""
+        raise NotImplementedError
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """Evaluate on ``bits`` of shape ``(N, D)``; one numpy op per AST node, no loop over N."""
+        raise NotImplementedError
+
+    def literals(self, values: Mapping[str, bool]) -> list[tuple[str, bool]]:
+        """The names this rule reads with their current values, in reading order."""
+        seen: dict[str, bool] = {}
+        self._collect(values, seen)
+        return list(seen.items())
+
+    def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
+        raise NotImplementedError
+
+    def _prec(self) -> int:
+        return 3
+
+
+@dataclass(frozen=True)
+class Const(Rule):
+    value: bool
+
+    def names(self) -> frozenset[str]:
+        return frozenset()
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        return self.value
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        v = self.value
+        return lambda bits: v
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        return np.full(bits.shape[0], self.value, dtype=bool)
+
+    def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
+        return None
+
+    def __str__(self) -> str:
+        return "true" if self.value else "false"
+
+
+@dataclass(frozen=True)
+class Var(Rule):
+    name: str
+
+    def names(self) -> frozenset[str]:
+        return frozenset((self.name,))
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        return bool(values[self.name])
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        i = index[self.name]
+        return lambda bits: bool(bits[i])
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        return bits[:, index[self.name]].astype(bool, copy=False)
+
+    def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
+        seen.setdefault(self.name, bool(values[self.name]))
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclass(frozen=True)
+class Not(Rule):
+    child: Rule
+
+    def names(self) -> frozenset[str]:
+        return self.child.names()
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        return not self.child.evaluate(values)
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        f = self.child.compile(index)
+        return lambda bits: not f(bits)
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        return ~self.child.evaluate_batch(bits, index)
+
+    def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
+        self.child._collect(values, seen)
+
+    def __str__(self) -> str:
+        inner = str(self.child)
+        return f"~{inner}" if self.child._prec() >= 3 else f"~({inner})"
+
+
+@dataclass(frozen=True)
+class _NAry(Rule):
+    children: tuple[Rule, ...]
+    _symbol = ""
+
+    def names(self) -> frozenset[str]:
+        out: frozenset[str] = frozenset()
+        for c in self.children:
+            out = out | c.names()
+        return out
+
+    def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
+        for c in self.children:
+            c._collect(values, seen)
+
+    def __str__(self) -> str:
+        parts = []
+        for c in self.children:
+            s = str(c)
+            parts.append(s if c._prec() > self._prec() else f"({s})")
+        return f" {self._symbol} ".join(parts)
+
+
+@dataclass(frozen=True)
+class And(_NAry):
+    _symbol = "&"
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        return all(c.evaluate(values) for c in self.children)
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        fs = tuple(c.compile(index) for c in self.children)
+        return lambda bits: all(f(bits) for f in fs)
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        out = self.children[0].evaluate_batch(bits, index).copy()
+        for c in self.children[1:]:
+            out &= c.evaluate_batch(bits, index)
+        return out
+
+    def _prec(self) -> int:
+        return 2
+
+
+@dataclass(frozen=True)
+class Or(_NAry):
+    _symbol = "|"
+
+    def evaluate(self, values: Mapping[str, bool]) -> bool:
+        return any(c.evaluate(values) for c in self.children)
+
+    def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        fs = tuple(c.compile(index) for c in self.children)
+        return lambda bits: any(f(bits) for f in fs)
+
+    def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        out = self.children[0].evaluate_batch(bits, index).copy()
+        for c in self.children[1:]:
+            out |= c.evaluate_batch(bits, index)
+        return out
+
+    def _prec(self) -> int:
+        return 1
+
+
+_TOKEN = re.compile(r"\s*(?:(?P<op>[()&|~!])|(?P<name>[A-Za-z_][A-Za-z0-9_.]*)|(?P<bad>\S))")
+_WORD_OPS = {"and": "&", "or": "|", "not": "~"}
+
+
+def _tokenise(text: str) -> list[tuple[str, int]]:
+    tokens: list[tuple[str, int]] = []
+    pos = 0
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if m is None:  # only trailing whitespace is left
+            break
+        if m.group("bad") is not None:
+            raise RuleSyntaxError(
+                f"rule {text!r}: unexpected character {m.group('bad')!r} at column {m.start('bad')}; "
+                "use names, '&', '|', '~' and parentheses"
+            )
+        tok = m.group("op") or m.group("name")
+        if tok is not None:
+            tokens.append((_WORD_OPS.get(tok.lower(), tok), m.start()))
+        pos = m.end()
+    return tokens
+
+
+class _Parser:
+    def __init__(self, text: str) -> None:
+        self.text = text
+        self.tokens = _tokenise(text)
+        self.i = 0
+
+    def _peek(self) -> str | None:
+        return self.tokens[self.i][0] if self.i < len(self.tokens) else None
+
+    def _fail(self, what: str) -> RuleSyntaxError:
+        where = self.tokens[self.i][1] if self.i < len(self.tokens) else len(self.text)
+        return RuleSyntaxError(f"rule {self.text!r}: {what} at column {where}")
+
+    def parse(self) -> Rule:
+        if not self.tokens:
+            raise RuleSyntaxError(f"rule {self.text!r} is empty; write e.g. 'a & ~b' (or 'true')")
+        node = self._expr()
+        if self.i != len(self.tokens):
+            raise self._fail(f"unexpected {self._peek()!r}")
+        return node
+
+    def _expr(self) -> Rule:
+        parts = [self._term()]
+        while self._peek() == "|":
+            self.i += 1
+            parts.append(self._term())
+        return parts[0] if len(parts) == 1 else Or(tuple(parts))
+
+    def _term(self) -> Rule:
+        parts = [self._factor()]
+        while self._peek() == "&":
+            self.i += 1
+            parts.append(self._factor())
+        return parts[0] if len(parts) == 1 else And(tuple(parts))
+
+    def _factor(self) -> Rule:
+        tok = self._peek()
+        if tok is None:
+            raise self._fail("expression ends early")
+        if tok in ("~", "!"):
+            self.i += 1
+            return Not(self._factor())
+        if tok == "(":
+            self.i += 1
+            node = self._expr()
+            if self._peek() != ")":
+                raise self._fail("missing ')'")
+            self.i += 1
+            return node
+        if tok in (")", "&", "|"):
+            raise self._fail(f"expected a name, '~' or '(' but found {tok!r}")
+        self.i += 1
+        if tok.lower() in ("true", "false"):
+            return Const(tok.lower() == "true")
+        return Var(tok)
+
+
+def parse_rule(text: str | Rule) -> Rule:
+    """Parse a rule expression; a :class:`Rule` is returned unchanged.
+
+    Raises:
+        RuleSyntaxError: the text is not a well-formed expression (the message gives the column).
+    """
+    if isinstance(text, Rule):
+        return text
+    if not isinstance(text, str):
+        raise RuleSyntaxError(f"a rule must be a string such as 'a & ~b', got {type(text).__name__}")
+    return _Parser(text).parse()

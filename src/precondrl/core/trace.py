@@ -1,0 +1,114 @@
+"""Traceability: every structural firing, block and override, traced to its rule and predicates."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import IO, Any, Literal, Protocol
+
+__all__ = ["TraceEvent", "Tracer", "JsonlTracer", "MemoryTracer", "EVENT_KINDS", "EpisodeCounts"]
+
+EventKind = Literal["fired", "autofired", "blocked", "ambiguous", "illegal"]
+#: ``fired``: the policy's own structural action ran (legal, or under SL, legal by the BN);
+#: ``autofired``: the gate fired a legal structural action the policy did not propose;
+#: ``blocked``: the policy's structural action was illegal and did not run;
+#: ``ambiguous``: several structural actions were legal, the gate did not pick one (SV);
+#: ``illegal``: an illegal structural action ran (SL only: SV and SE never let one through).
+EVENT_KINDS: tuple[str, ...] = ("fired", "autofired", "blocked", "ambiguous", "illegal")
+
+
+@dataclass(frozen=True)
+class TraceEvent:
+    """One intervention or structural firing.
+
+    Attributes:
+        step: step index within the episode (0-based, the step this action was taken at).
+        episode: episode index of this wrapper.
+        placement: ``"sv"``, ``"se"`` or ``"sl"``.
+        kind: one of :data:`EVENT_KINDS`.
+        policy_action: what the policy proposed (env action id).
+        executed_action: what the env ran.
+        structural: names of the structural actions concerned.
+        legal: whether the executed structural action's rule held (None if none executed).
+        rules: ``{name: rule text}`` of the structural actions concerned.
+        values: predicate and subgoal values the decision was made on.
+        active_subgoal: g* at decision time.
+        blocked: the policy's illegal structural proposal, when the gate blocked it.
+    """
+
+    step: int
+    episode: int
+    placement: str
+    kind: str
+    policy_action: Any
+    executed_action: Any
+    structural: tuple[str, ...]
+    legal: bool | None
+    rules: dict[str, str]
+    values: dict[str, bool]
+    active_subgoal: str | None
+    blocked: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["structural"] = list(self.structural)
+        d["blocked"] = list(self.blocked)
+        return d
+
+
+class Tracer(Protocol):
+    """Anything that receives trace events."""
+
+    def record(self, event: TraceEvent) -> None: ...
+
+
+class MemoryTracer:
+    """Keeps events in a list (tests, notebooks)."""
+
+    def __init__(self) -> None:
+        self.events: list[TraceEvent] = []
+
+    def record(self, event: TraceEvent) -> None:
+        self.events.append(event)
+
+    def counts(self) -> Counter[str]:
+        return Counter(e.kind for e in self.events)
+
+
+class JsonlTracer:
+    """Writes one JSON object per event to a JSON Lines file.
+
+    Example:
+        >>> import tempfile, os
+        >>> path = os.path.join(tempfile.mkdtemp(), "trace.jsonl")
+        >>> with JsonlTracer(path) as t:
+        ...     pass
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: IO[str] | None = self.path.open("a", encoding="utf-8")
+
+    def record(self, event: TraceEvent) -> None:
+        if self._fh is None:
+            raise ValueError(f"JsonlTracer({str(self.path)!r}) is closed")
+        self._fh.write(json.dumps(event.to_dict()) + "\n")
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> JsonlTracer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def EpisodeCounts() -> dict[str, int]:  # noqa: N802 - a factory that reads like a type
+    """A fresh per-episode counter of every event kind (all zero)."""
+    return dict.fromkeys(EVENT_KINDS, 0)

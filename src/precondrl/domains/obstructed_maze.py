@@ -1,0 +1,203 @@
+"""MiniGrid ObstructedMaze-1Dlh: spec card, precondition BN and env factory.
+
+## Description
+Two rooms separated by a wall with one locked, colour-matched door. The door's key is hidden
+inside a grey box in the agent's room; the blue ball to pick up lies in the other room. The task
+order is fixed: toggle the box (reveals the key) -> pick up the key -> toggle the locked door ->
+drop the key (hands must be free) -> pick up the blue ball. Env id
+``MiniGrid-ObstructedMaze-1Dlh-v0`` from the ``minigrid`` package (3.2.x).
+
+## Action space (minigrid ``Actions``)
+| id | name    | BN role                                              |
+|----|---------|------------------------------------------------------|
+| 0  | left    | navigation                                           |
+| 1  | right   | navigation                                           |
+| 2  | forward | navigation                                           |
+| 3  | pickup  | structural: ``pickup_key``, ``pickup_ball``          |
+| 4  | drop    | structural: ``drop_key``                             |
+| 5  | toggle  | structural: ``toggle_box``, ``toggle_door``          |
+| 6  | done    | inert (a no-op in this env; SV's replacement for a blocked action) |
+
+## Observation and grounding
+The BN reads only what the agent perceives: the 7x7x3 egocentric ``image`` (object type, colour,
+state per cell; the agent sits at column 3, row 6 and faces row 5). MiniGrid writes the carried
+object into the agent's own cell, so "carried" is perceived too. No hidden env state is read.
+
+States:
+* ``front``: encoding (type, colour, state) of the cell in front, ``image[3, 5]``.
+* ``carried``: encoding of the agent's own cell ``image[3, 6]`` = the carried object (``empty`` if none).
+* ``front_ring``: object types of the three cells around the front cell (beyond it and to its
+  left and right): ``image[3, 4], image[2, 5], image[4, 5]``.
+
+Predicates (9):
+* ``front_is_box``: the front cell holds a box.
+* ``front_is_key``: the front cell holds a key.
+* ``front_is_locked_door`` / ``front_is_open_door``: a door in state locked / open in front.
+* ``front_is_ball``: the blue (target) ball is in front.
+* ``front_droppable``: the front cell is empty and none of the three cells around it is a wall,
+  a door or unseen, so a dropped key can never block a doorway or a corridor.
+* ``carrying_key``, ``carrying_ball``, ``hands_empty``: what the agent carries.
+
+Subgoals (ordered; latched for the episode because they leave the 7x7 view):
+1. ``box_opened`` = ``front_is_key | carrying_key`` (the key is visible only once the box is opened)
+2. ``key_held`` = ``carrying_key``
+3. ``door_opened`` = ``front_is_open_door`` (the only door starts locked)
+4. ``key_dropped`` = ``door_opened & hands_empty``
+5. ``ball_held`` = ``carrying_ball`` (not latched; the episode ends when it holds)
+
+Structural actions and their rules rho_a:
+* ``toggle_box`` (toggle) = ``front_is_box & ~box_opened``
+* ``pickup_key`` (pickup) = ``front_is_key & hands_empty & ~door_opened`` (never again once the door is open)
+* ``toggle_door`` (toggle) = ``front_is_locked_door & carrying_key`` (an open door is never closed)
+* ``drop_key`` (drop) = ``carrying_key & door_opened & front_droppable``
+* ``pickup_ball`` (pickup) = ``front_is_ball & hands_empty & door_opened``
+
+Each action serves the subgoal of the same stage, so at most one is consistent with g*.
+
+## Rewards and termination
+Success (pick up the blue ball) gives ``1 - 0.9 * t / max_steps`` and ends the episode; otherwise
+0 and truncation at ``max_steps``. The paper normalises with t_max = 576 (minigrid's default for
+this env is 288): :func:`make_env` defaults to ``max_steps=576`` and records the value used.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.bn import Predicate, PreconditionBN, State, StructuralAction, Subgoal
+
+__all__ = ["ENV_ID", "DEFAULT_MAX_STEPS", "make_bn", "make_env", "FlatObservation", "ACTION_NAMES"]
+
+ENV_ID = "MiniGrid-ObstructedMaze-1Dlh-v0"
+DEFAULT_MAX_STEPS = 576
+ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
+
+# minigrid.core.constants, repeated so that the BN itself does not import minigrid
+UNSEEN, EMPTY, WALL, DOOR, KEY, BALL, BOX = 0, 1, 2, 4, 5, 6, 7
+OPEN, LOCKED = 0, 2
+BLUE = 2  # COLOR_TO_IDX["blue"]; the ball to find is COLOR_NAMES[0] == "blue"
+PICKUP, DROP, TOGGLE, DONE = 3, 4, 5, 6
+
+
+def _img(obs: Any) -> np.ndarray:
+    return obs["image"] if isinstance(obs, dict) else obs
+
+
+def make_bn() -> PreconditionBN:
+    """The precondition BN of ObstructedMaze-1Dlh (paper Table 2): 3 nav, 5 structural, 9 predicates."""
+    states = [
+        State("front", lambda o: _img(o)[..., 3, 5, :], doc="cell in front (type, colour, state)"),
+        State("carried", lambda o: _img(o)[..., 3, 6, 0], doc="type of the carried object"),
+        State("front_ring", lambda o: _img(o)[..., [3, 2, 4], [4, 5, 5], 0], doc="types around the front cell"),
+    ]
+    predicates = [
+        Predicate("front_is_box", ("front",), lambda f: f[..., 0] == BOX),
+        Predicate("front_is_key", ("front",), lambda f: f[..., 0] == KEY),
+        Predicate("front_is_locked_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == LOCKED)),
+        Predicate("front_is_open_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == OPEN)),
+        Predicate("front_is_ball", ("front",), lambda f: (f[..., 0] == BALL) & (f[..., 1] == BLUE)),
+        Predicate(
+            "front_droppable",
+            ("front", "front_ring"),
+            lambda f, r: (f[..., 0] == EMPTY) & ((r != WALL) & (r != DOOR) & (r != UNSEEN)).all(axis=-1),
+        ),
+        Predicate("carrying_key", ("carried",), lambda c: c == KEY),
+        Predicate("carrying_ball", ("carried",), lambda c: c == BALL),
+        Predicate("hands_empty", ("carried",), lambda c: c == EMPTY),
+    ]
+    subgoals = [
+        Subgoal("box_opened", "front_is_key | carrying_key", latch=True),
+        Subgoal("key_held", "carrying_key", latch=True),
+        Subgoal("door_opened", "front_is_open_door", latch=True),
+        Subgoal("key_dropped", "door_opened & hands_empty", latch=True),
+        Subgoal("ball_held", "carrying_ball"),
+    ]
+    structural = [
+        StructuralAction("toggle_box", TOGGLE, "front_is_box & ~box_opened", serves="box_opened"),
+        StructuralAction("pickup_key", PICKUP, "front_is_key & hands_empty & ~door_opened", serves="key_held"),
+        StructuralAction("toggle_door", TOGGLE, "front_is_locked_door & carrying_key", serves="door_opened"),
+        StructuralAction("drop_key", DROP, "carrying_key & door_opened & front_droppable", serves="key_dropped"),
+        StructuralAction("pickup_ball", PICKUP, "front_is_ball & hands_empty & door_opened", serves="ball_held"),
+    ]
+    return PreconditionBN(
+        name="obstructed-maze-1dlh",
+        n_actions=7,
+        states=states,
+        predicates=predicates,
+        subgoals=subgoals,
+        structural=structural,
+        navigation=(0, 1, 2),
+        noop_action=DONE,
+        action_names=ACTION_NAMES,
+    )
+
+
+class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):
+    """One-hot the 7x7 view (type 11, colour 6, state 3 per cell) + direction (4) into a float32 vector.
+
+    A ``"precond"`` key (from :class:`~precondrl.placements.PreconditionFeatures`) is appended last,
+    so a policy can split it off with ``obs[..., -n_precond:]``.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
+        space = env.observation_space
+        self.n_precond = int(space["precond"].shape[0]) if "precond" in space.spaces else 0
+        self.base_dim = 7 * 7 * 20 + 4
+        dim = self.base_dim + self.n_precond
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32)
+        self._offsets = np.array([0, 11, 17], dtype=np.int64)
+
+    def observation(self, observation: Any) -> np.ndarray:
+        img = observation["image"].reshape(49, 3).astype(np.int64)
+        out = np.zeros(self.base_dim + self.n_precond, dtype=np.float32)
+        cells = np.arange(49)[:, None] * 20 + (np.minimum(img, [10, 5, 2]) + self._offsets)
+        out[cells.ravel()] = 1.0
+        out[980 + int(observation["direction"])] = 1.0
+        if self.n_precond:
+            out[self.base_dim:] = observation["precond"]
+        return out
+
+
+Placement = Literal["baseline", "sv", "se", "sl", "maskable_ppo", "raw"]
+
+
+def make_env(
+    placement: Placement = "baseline",
+    *,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    flat: bool = True,
+    tracer: Any = None,
+    bn: PreconditionBN | None = None,
+) -> gym.Env[Any, Any]:
+    """Build ObstructedMaze-1Dlh for a placement.
+
+    * ``raw``: the plain minigrid env (no BN at all, dict observations).
+    * ``baseline`` / ``maskable_ppo``: an :class:`Observer` (nothing gated; traced, masks exposed).
+    * ``sv``: a :class:`Verifier` (full action space).
+    * ``se``: an :class:`Enforcer` (Discrete(3)); g* is appended to the observation.
+    * ``sl``: an :class:`Observer` with phi, sigma, g* appended to the observation.
+    """
+    import minigrid  # noqa: F401  (registers the MiniGrid ids)
+
+    from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier
+
+    env = gym.make(ENV_ID, max_steps=max_steps)
+    if placement == "raw":
+        return env
+    bn = bn or make_bn()
+    if placement == "se":
+        env = PreconditionFeatures(Enforcer(env, bn, tracer=tracer), include="subgoal")
+    elif placement == "sv":
+        env = Verifier(env, bn, tracer=tracer)
+    elif placement == "sl":
+        env = PreconditionFeatures(Observer(env, bn, tracer=tracer), include="all")
+    elif placement in ("baseline", "maskable_ppo"):
+        env = Observer(env, bn, tracer=tracer)
+    else:
+        raise ValueError(f"unknown placement {placement!r}; use one of raw, baseline, sv, se, sl, maskable_ppo")
+    return FlatObservation(env) if flat else env

@@ -1,0 +1,83 @@
+"""The legality gate shared by SV and SE: block illegal structural actions, auto-fire legal ones."""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+from precondrl.core.bn import Evaluation, PreconditionBN
+
+__all__ = ["Decision", "Gate"]
+
+
+class Decision(NamedTuple):
+    """What the gate did with one proposed action.
+
+    ``kind`` is None when nothing structural happened (a navigation action passed through);
+    ``blocked`` names the policy's illegal structural proposal (also set when the gate then
+    auto-fired a legal one instead, ``kind == "autofired"``).
+    """
+
+    executed: int
+    kind: str | None
+    structural: tuple[str, ...]
+    legal: bool | None
+    blocked: tuple[str, ...] = ()
+
+
+class Gate:
+    """Decide the executed action from a proposal and the BN's evaluation.
+
+    Rules (paper section 3.2):
+      * a proposed structural action whose rule is false is blocked (replaced by the BN's
+        ``noop_action``, or by the auto-fired action below);
+      * when no legal structural action is proposed, the legal structural actions consistent
+        with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
+      * several candidates: ``on_ambiguous="skip"`` fires none (SV, as in the paper),
+        ``"first"`` fires the first in declaration order (SE, whose policy cannot choose).
+
+    Decisions depend only on (predicate/subgoal state, proposal) and are memoised.
+    """
+
+    def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip") -> None:
+        if on_ambiguous not in ("skip", "first"):
+            raise ValueError(f"on_ambiguous must be 'skip' or 'first', got {on_ambiguous!r}")
+        self.bn = bn
+        self.on_ambiguous = on_ambiguous
+        self._cache: dict[tuple[int, int], Decision] = {}
+
+    def candidates(self, ev: Evaluation) -> tuple[int, ...]:
+        """Indices of legal structural actions consistent with g*."""
+        g = ev.active_subgoal
+        return tuple(
+            i for i, ok in enumerate(ev.legal) if ok and (self.bn._serves[i] is None or self.bn._serves[i] == g)
+        )
+
+    def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        key = (ev.key, proposed)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._decide(proposed, ev)
+            if len(self._cache) < 65536:
+                self._cache[key] = hit
+        return hit
+
+    def _decide(self, proposed: int, ev: Evaluation) -> Decision:
+        bn = self.bn
+        names = [sa.name for sa in bn.structural]
+        blocked: tuple[str, ...] = ()
+        if proposed in bn.structural_ids:
+            same = [i for i, sa in enumerate(bn.structural) if sa.action == proposed]
+            legal_same = [i for i in same if ev.legal[i]]
+            if legal_same:
+                return Decision(proposed, "fired", (names[legal_same[0]],), True)
+            blocked = tuple(names[i] for i in same)
+        cand = self.candidates(ev)
+        if len(cand) == 1 or (cand and self.on_ambiguous == "first"):
+            return Decision(bn.structural[cand[0]].action, "autofired", (names[cand[0]],), True, blocked)
+        if blocked:
+            noop = bn.noop_action
+            assert noop is not None  # checked by the SV/SE constructors
+            return Decision(noop, "blocked", blocked, None, blocked)
+        if cand:
+            return Decision(proposed, "ambiguous", tuple(names[i] for i in cand), None)
+        return Decision(proposed, None, (), None)

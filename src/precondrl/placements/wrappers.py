@@ -1,0 +1,262 @@
+"""Gymnasium wrappers for the three placements (paper section 3.2).
+
+* :class:`Verifier` (SV): inference-time gate over the env's full action space.
+* :class:`Enforcer` (SE): the same gate during training too; the policy's action space is A_nav.
+* :class:`Observer`: evaluates and traces the BN without gating (used by SL and the baseline,
+  so that every placement reports the same counters).
+* :class:`PreconditionFeatures`: adds phi(s), sigma(s) and g* to the observation.
+
+All of them evaluate the BN once per step, expose ``action_masks()`` (the sb3-contrib
+MaskablePPO protocol) and put the mask in ``info["action_mask"]`` and the BN's view of the step
+in ``info["precond"]``.
+
+Example:
+    >>> import gymnasium as gym
+    >>> from precondrl.domains.obstructed_maze import make_bn  # doctest: +SKIP
+    >>> env = Enforcer(gym.make("MiniGrid-ObstructedMaze-1Dlh-v0"), make_bn())  # doctest: +SKIP
+    >>> env.action_space  # doctest: +SKIP
+    Discrete(3)
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.bn import Evaluation, PreconditionBN
+from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, InvalidActionError
+from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
+from precondrl.placements.gate import Decision, Gate
+
+__all__ = ["Observer", "Verifier", "Enforcer", "PreconditionFeatures", "INFO_KEY", "MASK_KEY"]
+
+INFO_KEY = "precond"
+MASK_KEY = "action_mask"
+
+
+class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Evaluate the BN every step and trace structural firings, without changing any action.
+
+    Args:
+        env: an env with ``Discrete(bn.n_actions)`` actions.
+        bn: the precondition BN.
+        tracer: receives every :class:`TraceEvent` (e.g. a ``JsonlTracer``).
+
+    Under this wrapper an illegal structural action runs; it is traced as ``"illegal"``.
+    """
+
+    placement = "observe"
+
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer)
+        gym.Wrapper.__init__(self, env)
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Discrete) or int(space.n) != bn.n_actions:
+            raise ActionSpaceMismatchError(
+                f"{type(self).__name__}: the env's action space is {space}, but BN {bn.name!r} is declared for "
+                f"Discrete({bn.n_actions}); wrap the env the BN was written for (or fix n_actions)"
+            )
+        if int(getattr(space, "start", 0)) != 0:
+            raise ActionSpaceMismatchError(f"{type(self).__name__}: Discrete spaces with start != 0 are not supported ({space})")
+        self.bn = bn
+        self.tracer = tracer
+        self._tracker = bn.new_tracker()
+        self._ev: Evaluation | None = None
+        self._step = 0
+        self._episode = -1
+        self.episode_counts = EpisodeCounts()
+
+    # -- public state
+    @property
+    def evaluation(self) -> Evaluation:
+        """The BN's evaluation of the current observation."""
+        if self._ev is None:
+            raise gym.error.ResetNeeded("call reset() before reading the BN evaluation")
+        return self._ev
+
+    def action_masks(self) -> np.ndarray:
+        """Legal env actions now (navigation always, structural iff its rule holds, inert never)."""
+        return self.evaluation.action_mask
+
+    # -- hooks for subclasses
+    def policy_to_env(self, action: Any) -> int:
+        """Map the policy's action to an env action id (identity here)."""
+        return self.bn.check_action(action)
+
+    def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        """The executed action and what happened; the Observer never changes the action."""
+        if proposed in self.bn.structural_ids:
+            legal = bool(ev.action_mask[proposed])
+            names = tuple(sa.name for sa in self.bn.structural if sa.action == proposed)
+            return Decision(proposed, "fired" if legal else "illegal", names, legal)
+        return Decision(proposed, None, (), None)
+
+    # -- gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._tracker.reset()
+        self._step = 0
+        self._episode += 1
+        self.episode_counts = EpisodeCounts()
+        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
+        self._fill_info(info, None)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        ev = self.evaluation
+        proposed = self.policy_to_env(action)
+        d = self.decide(proposed, ev)
+        obs, reward, terminated, truncated, info = self.env.step(d.executed)
+        event = None
+        if d.kind is not None:
+            event = self._record(proposed, d, ev)
+        self._step += 1
+        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
+        self._fill_info(info, event)
+        if terminated or truncated:
+            info[INFO_KEY]["episode"] = dict(self.episode_counts)
+        return obs, reward, terminated, truncated, info
+
+    def _fill_info(self, info: dict[str, Any], event: TraceEvent | None) -> None:
+        ev = self._ev
+        assert ev is not None
+        info[MASK_KEY] = ev.action_mask
+        info[INFO_KEY] = {"active_subgoal": ev.active_subgoal_name, "event": event, "placement": self.placement}
+
+    def _record(self, proposed: int, d: Decision, ev: Evaluation) -> TraceEvent:
+        counts = self.episode_counts
+        counts[d.kind] += 1  # type: ignore[index]
+        if d.blocked and d.kind != "blocked":
+            counts["blocked"] += 1
+        bn = self.bn
+        concerned = set(d.structural) | set(d.blocked)
+        rules = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True) if sa.name in concerned}
+        event = TraceEvent(
+            step=self._step,
+            episode=self._episode,
+            placement=self.placement,
+            kind=d.kind or "",
+            policy_action=proposed,
+            executed_action=d.executed,
+            structural=d.structural,
+            legal=d.legal,
+            rules=rules,
+            values=ev.values(),
+            active_subgoal=ev.active_subgoal_name,
+            blocked=d.blocked,
+        )
+        if self.tracer is not None:
+            self.tracer.record(event)
+        return event
+
+
+class Verifier(Observer):
+    """SV: block illegal structural actions and auto-fire a unique legal one (inference only).
+
+    Wrap the env of an already-trained, BN-unaware policy for evaluation. With two or more legal
+    structural actions nothing is auto-fired and the trace records ``"ambiguous"``.
+
+    Raises:
+        BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
+    """
+
+    placement = "sv"
+
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None) -> None:
+        if bn.noop_action is None:
+            raise BNValidationError(
+                f"SV on a single-action env replaces a blocked structural action by a no-op, but BN {bn.name!r} "
+                "declares no noop_action; pass noop_action= to PreconditionBN"
+            )
+        super().__init__(env, bn, tracer=tracer)
+        self._gate = Gate(bn, on_ambiguous="skip")
+
+    def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        return self._gate.decide(proposed, ev)
+
+
+class Enforcer(Observer):
+    """SE: the policy chooses only navigation; the BN fires structural actions by itself.
+
+    The action space becomes ``Discrete(len(bn.navigation))``: policy action ``i`` is env action
+    ``bn.navigation[i]``. When a legal structural action is consistent with g*, it replaces that
+    step's navigation action (several: the first in declaration order, traced as auto-fired).
+    Training stores the policy's own navigation action; the firing is the env's dynamics.
+    ``action_masks()`` still reports legality over the env's full action space.
+    """
+
+    placement = "se"
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        bn: PreconditionBN,
+        *,
+        tracer: Tracer | None = None,
+        on_ambiguous: Literal["skip", "first"] = "first",
+    ) -> None:
+        super().__init__(env, bn, tracer=tracer)
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, on_ambiguous=on_ambiguous)
+        self._gate = Gate(bn, on_ambiguous=on_ambiguous)
+        self._nav = bn.navigation
+        self.action_space = gym.spaces.Discrete(len(self._nav))
+
+    def policy_to_env(self, action: Any) -> int:
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            raise InvalidActionError(f"SE action {action!r} is not an integer navigation index") from None
+        if a != action or not 0 <= a < len(self._nav):
+            raise InvalidActionError(
+                f"SE action {action!r} is out of range: the policy chooses a navigation index 0..{len(self._nav) - 1} "
+                f"(env actions {list(self._nav)}); structural actions are fired by the BN"
+            )
+        return self._nav[a]
+
+    def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        return self._gate.decide(proposed, ev)
+
+
+class PreconditionFeatures(gym.ObservationWrapper[Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Add the BN's view to the observation, read from the inner placement wrapper (no re-evaluation).
+
+    Dict observations get a key ``"precond"``; others become ``{"obs": obs, "precond": ...}``.
+
+    Args:
+        env: an env wrapped (somewhere inside) by an :class:`Observer`, :class:`Verifier` or :class:`Enforcer`.
+        include: ``"all"``: concat(phi, sigma, onehot(g*)) (SL); ``"subgoal"``: onehot(g*) only
+            (the g* that SV/SE hand to pi_theta).
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], include: Literal["all", "subgoal"] = "all") -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, include=include)
+        gym.ObservationWrapper.__init__(self, env)
+        try:
+            self._bn: PreconditionBN = env.get_wrapper_attr("bn")
+        except AttributeError:
+            raise BNValidationError(
+                "PreconditionFeatures needs an Observer, Verifier or Enforcer inside it; wrap with one of those first"
+            ) from None
+        if include not in ("all", "subgoal"):
+            raise ValueError(f"include must be 'all' or 'subgoal', got {include!r}")
+        self.include = include
+        m = self._bn.n_subgoals
+        dim = m + 1 + (self._bn.feature_dim if include == "all" else 0)
+        self._eye = np.eye(m + 1, dtype=np.float32)
+        feat = gym.spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32)
+        inner = env.observation_space
+        self._dict = isinstance(inner, gym.spaces.Dict)
+        if self._dict:
+            self.observation_space = gym.spaces.Dict({**inner.spaces, "precond": feat})
+        else:
+            self.observation_space = gym.spaces.Dict({"obs": inner, "precond": feat})
+
+    def observation(self, observation: Any) -> Any:
+        ev: Evaluation = self.env.get_wrapper_attr("evaluation")
+        g = self._eye[ev.active_subgoal]
+        feat = np.concatenate([ev.features, g]) if self.include == "all" else g
+        if self._dict:
+            return {**observation, "precond": feat}
+        return {"obs": observation, "precond": feat}
