@@ -169,11 +169,12 @@ class SubgoalTracker:
     def __init__(self, n_subgoals: int, n_envs: int | None = None) -> None:
         shape = (n_subgoals,) if n_envs is None else (n_envs, n_subgoals)
         self.latched = np.zeros(shape, dtype=bool)
+        self._zero = self.latched.copy()
 
     def reset(self, index: int | np.ndarray | None = None) -> None:
         """Forget every latch (or those of the envs in ``index``)."""
         if index is None:
-            self.latched[...] = False
+            self.latched = self._zero.copy()
         else:
             self.latched[index] = False
 
@@ -251,6 +252,8 @@ class PreconditionBN:
         self.predicate_names = tuple(p.name for p in self.predicates)
         self.subgoal_names = tuple(g.name for g in self.subgoals)
         self._state_index = {n: i for i, n in enumerate(self.state_names)}
+        self._state_fns = tuple(st.fn for st in self.states)
+        self._has_env_states = any(st.source == "env" for st in self.states)
         self._pred_parent_idx = tuple(tuple(self._state_index[p] for p in pr.parents) for pr in self.predicates)
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
         self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
@@ -268,6 +271,7 @@ class PreconditionBN:
         self._base_mask[list(self.navigation)] = True
         self._mask_cache: dict[int, np.ndarray] = {}
         self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int]] = {}
+        self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None]] = {}
 
     # ---------------------------------------------------------------- validation
     def _check_names(self) -> None:
@@ -437,6 +441,8 @@ class PreconditionBN:
 
     # ---------------------------------------------------------------- evaluation
     def _state_values(self, obs: Any, env: Any) -> list[Any]:
+        if not self._has_env_states:
+            return [f(obs) for f in self._state_fns]
         out = []
         for st in self.states:
             if st.source == "env":
@@ -480,20 +486,42 @@ class PreconditionBN:
     def evaluate(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> Evaluation:
         """Evaluate phi(s), sigma(s), rho(s) and g* for one observation.
 
+        Predicates must be pure functions of their parent states: the result is memoised on the
+        state values (and latches), so a step costs a few state reads and one dict lookup.
+
         Args:
             obs: one observation.
             env: the env, needed only by states with ``source="env"``.
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
         vals = self._state_values(obs, env)
+        try:
+            key = tuple(v.tobytes() if isinstance(v, np.ndarray | np.generic) else v for v in vals)
+            key += (None if tracker is None else tracker.latched.tobytes(),)
+            hit = self._full_cache.get(key)
+        except TypeError:  # unhashable state values: evaluate without memoisation
+            key, hit = None, None
+        if hit is None:
+            hit = self._evaluate_uncached(vals, tracker)
+            if key is not None and len(self._full_cache) < 65536:
+                self._full_cache[key] = hit
+        ev, new_latched = hit
+        if tracker is not None:
+            # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
+            tracker.latched = new_latched  # type: ignore[assignment]
+        return ev
+
+    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[Evaluation, np.ndarray | None]:
         pbits = tuple(
             bool(pr.fn(*[vals[i] for i in idx])) for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
         )
         latched = tracker.latched if tracker is not None else None
         pred, sub, legal, g, _, key = self._from_predicates(pbits, latched)
-        if tracker is not None:
-            np.logical_or(tracker.latched, sub & self._latch, out=tracker.latched)
-        return Evaluation(pred, sub, legal, g, key, self)
+        new_latched = None
+        if latched is not None:
+            new_latched = latched | (sub & self._latch)
+            new_latched.flags.writeable = False
+        return Evaluation(pred, sub, legal, g, key, self), new_latched
 
     def evaluate_batch(
         self, obs: Any, *, tracker: SubgoalTracker | None = None, n: int | None = None

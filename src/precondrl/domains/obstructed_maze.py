@@ -26,8 +26,8 @@ object into the agent's own cell, so "carried" is perceived too. No hidden env s
 States:
 * ``front``: encoding (type, colour, state) of the cell in front, ``image[3, 5]``.
 * ``carried``: encoding of the agent's own cell ``image[3, 6]`` = the carried object (``empty`` if none).
-* ``front_ring``: object types of the three cells around the front cell (beyond it and to its
-  left and right): ``image[3, 4], image[2, 5], image[4, 5]``.
+* ``front_ring``: object types of the 3x2 block ``image[2:5, 4:6]`` around the front cell
+  (the cell beyond it is ``[3, 4]``, its left and right neighbours ``[2, 5]`` and ``[4, 5]``).
 
 Predicates (9):
 * ``front_is_box``: the front cell holds a box.
@@ -82,16 +82,16 @@ BLUE = 2  # COLOR_TO_IDX["blue"]; the ball to find is COLOR_NAMES[0] == "blue"
 PICKUP, DROP, TOGGLE, DONE = 3, 4, 5, 6
 
 
-def _img(obs: Any) -> np.ndarray:
-    return obs["image"] if isinstance(obs, dict) else obs
+def _free(cell_type: np.ndarray) -> np.ndarray:
+    return (cell_type != WALL) & (cell_type != DOOR) & (cell_type != UNSEEN)
 
 
 def make_bn() -> PreconditionBN:
     """The precondition BN of ObstructedMaze-1Dlh (paper Table 2): 3 nav, 5 structural, 9 predicates."""
     states = [
-        State("front", lambda o: _img(o)[..., 3, 5, :], doc="cell in front (type, colour, state)"),
-        State("carried", lambda o: _img(o)[..., 3, 6, 0], doc="type of the carried object"),
-        State("front_ring", lambda o: _img(o)[..., [3, 2, 4], [4, 5, 5], 0], doc="types around the front cell"),
+        State("front", lambda o: o["image"][..., 3, 5, :], doc="cell in front (type, colour, state)"),
+        State("carried", lambda o: o["image"][..., 3, 6, 0], doc="type of the carried object"),
+        State("front_ring", lambda o: o["image"][..., 2:5, 4:6, 0], doc="types of the 3x2 block around the front cell"),
     ]
     predicates = [
         Predicate("front_is_box", ("front",), lambda f: f[..., 0] == BOX),
@@ -102,7 +102,7 @@ def make_bn() -> PreconditionBN:
         Predicate(
             "front_droppable",
             ("front", "front_ring"),
-            lambda f, r: (f[..., 0] == EMPTY) & ((r != WALL) & (r != DOOR) & (r != UNSEEN)).all(axis=-1),
+            lambda f, r: (f[..., 0] == EMPTY) & _free(r[..., 1, 0]) & _free(r[..., 0, 1]) & _free(r[..., 2, 1]),
         ),
         Predicate("carrying_key", ("carried",), lambda c: c == KEY),
         Predicate("carrying_ball", ("carried",), lambda c: c == BALL),

@@ -67,6 +67,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._step = 0
         self._episode = -1
         self.episode_counts = EpisodeCounts()
+        self._info_cache: dict[int, dict[str, Any]] = {}
 
     # -- public state
     @property
@@ -105,7 +106,9 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        ev = self.evaluation
+        ev = self._ev
+        if ev is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
         proposed = self.policy_to_env(action)
         d = self.decide(proposed, ev)
         obs, reward, terminated, truncated, info = self.env.step(d.executed)
@@ -116,14 +119,22 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
         self._fill_info(info, event)
         if terminated or truncated:
-            info[INFO_KEY]["episode"] = dict(self.episode_counts)
+            info[INFO_KEY] = {**info[INFO_KEY], "episode": dict(self.episode_counts)}
         return obs, reward, terminated, truncated, info
 
     def _fill_info(self, info: dict[str, Any], event: TraceEvent | None) -> None:
         ev = self._ev
         assert ev is not None
         info[MASK_KEY] = ev.action_mask
-        info[INFO_KEY] = {"active_subgoal": ev.active_subgoal_name, "event": event, "placement": self.placement}
+        if event is None:  # the common case: one shared, never-mutated dict per BN state
+            cached = self._info_cache.get(ev.key)
+            if cached is None:
+                cached = self._info_cache[ev.key] = {
+                    "active_subgoal": ev.active_subgoal_name, "event": None, "placement": self.placement
+                }
+            info[INFO_KEY] = cached
+        else:
+            info[INFO_KEY] = {"active_subgoal": ev.active_subgoal_name, "event": event, "placement": self.placement}
 
     def _record(self, proposed: int, d: Decision, ev: Evaluation) -> TraceEvent:
         counts = self.episode_counts

@@ -1,0 +1,519 @@
+"""PPO + RND (Burda et al. 2019) in one loop you can read top to bottom (CleanRL style).
+
+What RND needs and where it is below:
+  * a fixed random target net and a trained predictor; intrinsic reward = prediction error;
+  * observation normalisation (running mean/std, clipped to [-5, 5]) for the RND input;
+  * intrinsic rewards divided by the running std of the *discounted intrinsic return*;
+  * separate extrinsic and intrinsic value heads; intrinsic returns are non-episodic
+    (episode ends do not cut them); advantages combine as ``ext_coef * A_E + int_coef * A_I``.
+
+Placements plug in without changing the loop:
+  * baseline / SV: the env's full action space; SV is applied at evaluation only;
+  * SE: the env is an :class:`~precondrl.placements.Enforcer`, the policy simply sees Discrete(3);
+  * SL: ``sl=SLSpec(...)`` adds P_psi (over phi, sigma at the observation's tail) and its
+    cross-entropy loss ``sl_lambda * L_P`` to the same optimiser; the executed action is drawn
+    from the joint distribution of :mod:`precondrl.placements.learner`;
+  * masks: with ``masked=True`` the env's ``action_masks()`` masks the logits; masks are stored in
+    the rollout and re-applied in the update so the PPO ratio is computed on the same support.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from precondrl.core.bn import PreconditionBN
+from precondrl.core.errors import CheckpointError, EmptyMaskError
+from precondrl.core.trace import EVENT_KINDS
+from precondrl.placements.learner import SLLabeler, joint_logits, joint_to_env_action, make_p_head
+
+__all__ = ["PPORNDConfig", "SLSpec", "ActorCritic", "PPORND", "masked_logits"]
+
+
+@dataclass
+class PPORNDConfig:
+    """Hyper-parameters (defaults: the ones used for every ObstructedMaze row)."""
+
+    total_steps: int = 10_000_000
+    """env steps over all envs"""
+    n_envs: int = 16
+    """envs stepped in this process (subprocess envs do not pay on 2 cores)"""
+    n_steps: int = 128
+    """rollout length per env and update"""
+    epochs: int = 4
+    minibatches: int = 4
+    lr: float = 2.5e-4
+    anneal_lr: bool = True
+    gamma: float = 0.999
+    """extrinsic discount"""
+    int_gamma: float = 0.99
+    """intrinsic discount"""
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    ext_coef: float = 2.0
+    """weight of the extrinsic advantage"""
+    int_coef: float = 1.0
+    """weight of the intrinsic (RND) advantage; 0 with rnd=False"""
+    rnd: bool = True
+    rnd_out: int = 64
+    rnd_hidden: int = 128
+    update_proportion: float = 0.25
+    """share of each minibatch the RND predictor trains on"""
+    hidden: int = 128
+    masked: bool = False
+    """mask logits with the env's action_masks()"""
+    sl_lambda: float = 1.0
+    sl_shared: bool = False
+    """P_psi also reads the shared trunk (L = L_pi + lambda L_P through the trunk)"""
+    torch_threads: int = 1
+    checkpoint_every: int = 25
+    """updates between checkpoints"""
+    seed: int = 0
+
+
+@dataclass
+class SLSpec:
+    """Where SL finds phi, sigma: the last ``tail`` entries of the flat observation start with them."""
+
+    bn: PreconditionBN
+    tail: int
+    labeler: SLLabeler = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.labeler = SLLabeler(self.bn)
+
+    @property
+    def n_features(self) -> int:
+        return self.bn.feature_dim
+
+
+def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Set illegal logits to a large negative number; an all-false row raises :class:`EmptyMaskError`."""
+    if not bool(mask.any(dim=-1).all()):
+        bad = int((~mask.any(dim=-1)).nonzero()[0, 0])
+        raise EmptyMaskError(f"action mask row {bad} allows no action; a BN mask always allows navigation")
+    return torch.where(mask, logits, torch.full_like(logits, -1e8))
+
+
+def _layer(i: int, o: int, std: float = float(np.sqrt(2))) -> nn.Linear:
+    lin = nn.Linear(i, o)
+    nn.init.orthogonal_(lin.weight, std)
+    nn.init.zeros_(lin.bias)
+    return lin
+
+
+class ActorCritic(nn.Module):
+    """Shared MLP trunk, a policy head and extrinsic + intrinsic value heads (+ optional P_psi)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int, sl: SLSpec | None = None, sl_shared: bool = False):
+        super().__init__()
+        self.trunk = nn.Sequential(_layer(obs_dim, hidden), nn.ReLU(), _layer(hidden, hidden), nn.ReLU())
+        self.pi = _layer(hidden, n_actions, 0.01)
+        self.v_ext = _layer(hidden, 1, 1.0)
+        self.v_int = _layer(hidden, 1, 1.0)
+        self.sl = sl
+        self.sl_shared = sl_shared
+        if sl is not None:
+            self.p_head = make_p_head(sl.n_features + (hidden if sl_shared else 0), len(sl.bn.structural))
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        h = self.trunk(obs)
+        p_logits = None
+        if self.sl is not None:
+            start = obs.shape[-1] - self.sl.tail
+            feats = obs[..., start : start + self.sl.n_features]
+            p_logits = self.p_head(torch.cat([feats, h], -1) if self.sl_shared else feats)
+        return self.pi(h), self.v_ext(h).squeeze(-1), self.v_int(h).squeeze(-1), p_logits
+
+
+class RunningMeanStd:
+    """Parallel-variance running statistics (numpy)."""
+
+    def __init__(self, shape: tuple[int, ...] = ()) -> None:
+        self.mean = np.zeros(shape, np.float64)
+        self.var = np.ones(shape, np.float64)
+        self.count = 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        bm, bv, bc = x.mean(0), x.var(0), x.shape[0]
+        delta, tot = bm - self.mean, self.count + bc
+        self.mean = self.mean + delta * bc / tot
+        self.var = (self.var * self.count + bv * bc + delta**2 * self.count * bc / tot) / tot
+        self.count = tot
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load(self, s: dict[str, Any]) -> None:
+        self.mean, self.var, self.count = np.asarray(s["mean"]), np.asarray(s["var"]), float(s["count"])
+
+
+def _rnd_net(obs_dim: int, hidden: int, out: int, deep: bool) -> nn.Sequential:
+    layers: list[nn.Module] = [_layer(obs_dim, hidden), nn.LeakyReLU()]
+    if deep:  # the predictor is one layer deeper than the fixed target, as in Burda et al.
+        layers += [_layer(hidden, hidden), nn.LeakyReLU()]
+    layers.append(_layer(hidden, out, 1.0))
+    return nn.Sequential(*layers)
+
+
+class PPORND:
+    """Train and act. ``make_env`` builds one flat-observation env; ``n_envs`` of them are stepped here.
+
+    Example:
+        >>> from precondrl.domains.obstructed_maze import make_env  # doctest: +SKIP
+        >>> agent = PPORND(lambda: make_env("se"), PPORNDConfig(total_steps=100_000))  # doctest: +SKIP
+        >>> agent.learn(run_dir="runs/se-0")  # doctest: +SKIP
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: PPORNDConfig, sl: SLSpec | None = None):
+        self.cfg = config
+        self.make_env = make_env
+        self.sl = sl
+        probe = make_env()
+        if not isinstance(probe.observation_space, gym.spaces.Box) or len(probe.observation_space.shape) != 1:
+            raise ValueError(f"PPORND needs a flat Box observation, got {probe.observation_space}; use FlatObservation")
+        if not isinstance(probe.action_space, gym.spaces.Discrete):
+            raise ValueError(f"PPORND needs a Discrete action space, got {probe.action_space}")
+        self.obs_dim = int(probe.observation_space.shape[0])
+        self.n_actions = int(probe.action_space.n)
+        if sl is not None and self.n_actions != sl.bn.n_actions:
+            raise ValueError("SL trains on the full action space: wrap the env with an Observer, not an Enforcer")
+        self.n_policy = len(sl.bn.navigation) if sl is not None else self.n_actions
+        probe.close()
+        torch.manual_seed(config.seed)
+        self.net = ActorCritic(self.obs_dim, self.n_policy, config.hidden, sl, config.sl_shared)
+        params = list(self.net.parameters())
+        if config.rnd:
+            self.rnd_target = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=False).requires_grad_(False)
+            self.rnd_pred = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=True)
+            params += list(self.rnd_pred.parameters())
+        self.opt = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
+        self.obs_rms = RunningMeanStd((self.obs_dim,))
+        self.ret_rms = RunningMeanStd(())
+        self.update_idx = 0
+        self.global_step = 0
+        self._rff: np.ndarray | None = None  # RND reward filter state (discounted intrinsic return per env)
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False,
+            rng: torch.Generator | None = None) -> np.ndarray:
+        """Env actions for a batch of observations (SL: drawn from the joint nav + P_psi distribution)."""
+        logits, _, _, p_logits = self.net(torch.as_tensor(obs, dtype=torch.float32))
+        if self.sl is not None:
+            joint = joint_logits(logits, p_logits)  # type: ignore[arg-type]
+            idx = joint.argmax(-1) if deterministic else torch.multinomial(joint.exp(), 1, generator=rng).squeeze(-1)
+            return np.array([joint_to_env_action(self.sl.bn, int(i)) for i in idx])
+        if masks is not None:
+            logits = masked_logits(logits, torch.as_tensor(masks, dtype=torch.bool))
+        if deterministic:
+            return logits.argmax(-1).numpy()
+        return torch.multinomial(torch.softmax(logits, -1), 1, generator=rng).squeeze(-1).numpy()
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        s: dict[str, Any] = {
+            "net": self.net.state_dict(), "opt": self.opt.state_dict(), "obs_rms": self.obs_rms.state(),
+            "ret_rms": self.ret_rms.state(), "update_idx": self.update_idx, "global_step": self.global_step,
+            "config": asdict(self.cfg), "torch_rng": torch.get_rng_state(), "rff": self._rff,
+        }
+        if self.cfg.rnd:
+            s["rnd_target"] = self.rnd_target.state_dict()
+            s["rnd_pred"] = self.rnd_pred.state_dict()
+        return s
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.net.load_state_dict(s["net"])
+        self.opt.load_state_dict(s["opt"])
+        self.obs_rms.load(s["obs_rms"])
+        self.ret_rms.load(s["ret_rms"])
+        self.update_idx, self.global_step = int(s["update_idx"]), int(s["global_step"])
+        torch.set_rng_state(s["torch_rng"])
+        self._rff = s.get("rff")
+        if self.cfg.rnd:
+            self.rnd_target.load_state_dict(s["rnd_target"])
+            self.rnd_pred.load_state_dict(s["rnd_pred"])
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)  # atomic: an interruption never leaves half a checkpoint
+
+    def load(self, path: str | Path) -> None:
+        path = Path(path)
+        if not path.exists():
+            raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
+        try:
+            state = torch.load(path, weights_only=False)
+            self.load_state_dict(state)
+        except Exception as e:  # noqa: BLE001 - any unreadable file is the same user-facing problem
+            raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or from another config: {e}") from e
+
+    # ------------------------------------------------------------------ training
+    def _intrinsic(self, next_obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        """Intrinsic rewards, plus the normalised RND input and the (fixed) target features for the update."""
+        x = torch.as_tensor(((next_obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8)).clip(-5, 5),
+                            dtype=torch.float32)
+        with torch.no_grad():
+            target = self.rnd_target(x)
+            r = ((target - self.rnd_pred(x)) ** 2).sum(-1).div(2).numpy()
+        return r, x, target
+
+    def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
+              callback: Callable[[dict[str, Any]], None] | None = None, progress: bool = False) -> list[dict[str, Any]]:
+        """Train for ``total_steps``; returns per-update metric rows (also written to ``metrics.jsonl``)."""
+        cfg = self.cfg
+        torch.set_num_threads(cfg.torch_threads)
+        run = Path(run_dir) if run_dir is not None else None
+        ckpt = run / "checkpoint.pt" if run else None
+        if resume:
+            if ckpt is None:
+                raise CheckpointError("resume needs a run directory")
+            self.load(ckpt)
+        n, T = cfg.n_envs, cfg.n_steps
+        batch = n * T
+        n_updates = max(1, cfg.total_steps // batch)
+        envs = [self.make_env() for _ in range(n)]
+        env_seed = cfg.seed * 10_000 + self.update_idx * n  # fresh seeds after a resume
+        obs = np.stack([e.reset(seed=env_seed + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
+        rng = np.random.default_rng(cfg.seed + self.update_idx)
+        writer = _tb_writer(run) if run else None
+        metrics_fh = (run / "metrics.jsonl").open("a") if run else None
+        episodes = _EpisodeLog()
+        rows: list[dict[str, Any]] = []
+
+        obs_b = np.zeros((T, n, self.obs_dim), np.float32)
+        next_obs_b = np.zeros_like(obs_b)
+        act_b = np.zeros((T, n), np.int64)
+        logp_b = np.zeros((T, n), np.float32)
+        rew_b = np.zeros((T, n), np.float32)
+        done_b = np.zeros((T, n), np.float32)
+        vext_b = np.zeros((T, n), np.float32)
+        vint_b = np.zeros((T, n), np.float32)
+        mask_b = np.ones((T, n, self.n_policy), bool)
+        label_b = np.zeros((T, n), np.int64)
+        bar = _progress(n_updates * batch, self.global_step) if progress else None
+        t0, step0 = time.perf_counter(), self.global_step
+
+        while self.update_idx < n_updates:
+            if cfg.anneal_lr:
+                for g in self.opt.param_groups:
+                    g["lr"] = cfg.lr * (1.0 - self.update_idx / n_updates)
+            # -------------------------------------------------------------- rollout
+            for t in range(T):
+                obs_b[t] = obs
+                if cfg.masked:
+                    mask_b[t] = np.stack([e.get_wrapper_attr("action_masks")() for e in envs])
+                if self.sl is not None:
+                    label_b[t] = [self.sl.labeler(e.get_wrapper_attr("evaluation")) for e in envs]
+                with torch.no_grad():
+                    logits, ve, vi, p_logits = self.net(torch.from_numpy(obs))
+                    if cfg.masked:
+                        logits = masked_logits(logits, torch.from_numpy(mask_b[t]))
+                    dist = torch.distributions.Categorical(logits=logits)
+                    a = dist.sample()
+                    logp_b[t] = dist.log_prob(a).numpy()
+                act_b[t], vext_b[t], vint_b[t] = a.numpy(), ve.numpy(), vi.numpy()
+                executed = act_b[t]
+                if self.sl is not None:  # P_psi picks a structural action or "none" (then the nav action runs)
+                    p = torch.softmax(p_logits, -1).numpy()  # type: ignore[union-attr]
+                    s = (p.cumsum(-1) > rng.random((n, 1))).argmax(-1)
+                    nav = np.asarray(self.sl.bn.navigation)
+                    executed = np.where(s > 0, self._struct_ids[np.maximum(s - 1, 0)], nav[act_b[t]])
+                for i, e in enumerate(envs):
+                    o, r, term, trunc, info = e.step(int(executed[i]))
+                    rew_b[t, i] = r
+                    next_obs_b[t, i] = o
+                    if term or trunc:
+                        episodes.add(r, info)
+                        o, _ = e.reset()
+                        done_b[t, i] = 1.0
+                    else:
+                        done_b[t, i] = 0.0
+                    obs[i] = o
+            self.global_step += batch
+            # -------------------------------------------------------------- advantages
+            with torch.no_grad():
+                _, ve_last, vi_last, _ = self.net(torch.from_numpy(obs))
+            flat_next = next_obs_b.reshape(batch, -1)
+            if cfg.rnd:
+                self.obs_rms.update(flat_next)
+                int_r, rnd_in, rnd_tgt = self._intrinsic(flat_next)
+                int_r = int_r.reshape(T, n)
+                disc, self._rff = _discounted_forward(int_r, cfg.int_gamma, self._rff)
+                self.ret_rms.update(disc.reshape(-1))
+                int_r = int_r / np.sqrt(self.ret_rms.var + 1e-8)
+            else:
+                int_r, rnd_in, rnd_tgt = np.zeros_like(rew_b), None, None
+            adv_e = _gae(rew_b, vext_b, ve_last.numpy(), done_b, cfg.gamma, cfg.gae_lambda)
+            adv_i = _gae(int_r, vint_b, vi_last.numpy(), np.zeros_like(done_b), cfg.int_gamma, cfg.gae_lambda)
+            ret_e, ret_i = adv_e + vext_b, adv_i + vint_b
+            adv = cfg.ext_coef * adv_e + (cfg.int_coef * adv_i if cfg.rnd else 0.0)
+            # -------------------------------------------------------------- update
+            stats = self._update(obs_b.reshape(batch, -1), act_b.reshape(-1), logp_b.reshape(-1), adv.reshape(-1),
+                                 ret_e.reshape(-1), ret_i.reshape(-1), mask_b.reshape(batch, -1),
+                                 label_b.reshape(-1), rnd_in, rnd_tgt, rng)
+            self.update_idx += 1
+            # -------------------------------------------------------------- logging
+            sps = (self.global_step - step0) / max(time.perf_counter() - t0, 1e-9)
+            row = {"update": self.update_idx, "global_step": self.global_step, "sps": round(sps, 1),
+                   "intrinsic_reward": float(int_r.mean()), **episodes.summary(), **stats}
+            rows.append(row)
+            if metrics_fh:
+                metrics_fh.write(json.dumps(row) + "\n")
+                metrics_fh.flush()
+            if writer:
+                for k, v in row.items():
+                    if isinstance(v, int | float) and v == v:
+                        writer.add_scalar(k, v, self.global_step)
+            if bar is not None:
+                bar.update(batch)
+                bar.set_postfix(sps=f"{sps:.0f}", success=f"{row['success_recent']:.2f}")
+            if callback:
+                callback(row)
+            if ckpt and (self.update_idx % cfg.checkpoint_every == 0 or self.update_idx == n_updates):
+                self.save(ckpt)
+        for e in envs:
+            e.close()
+        if metrics_fh:
+            metrics_fh.close()
+        if writer:
+            writer.close()
+        if bar is not None:
+            bar.close()
+        return rows
+
+    @property
+    def _struct_ids(self) -> np.ndarray:
+        assert self.sl is not None
+        return np.array([sa.action for sa in self.sl.bn.structural])
+
+    def _update(self, obs: np.ndarray, act: np.ndarray, logp: np.ndarray, adv: np.ndarray, ret_e: np.ndarray,
+                ret_i: np.ndarray, masks: np.ndarray, labels: np.ndarray, rnd_in: torch.Tensor | None,
+                rnd_tgt: torch.Tensor | None, rng: np.random.Generator) -> dict[str, float]:
+        cfg = self.cfg
+        batch = obs.shape[0]
+        mb = batch // cfg.minibatches
+        t = {k: torch.from_numpy(v) for k, v in dict(obs=obs, act=act, logp=logp, adv=adv, ret_e=ret_e,
+                                                     ret_i=ret_i, masks=masks, labels=labels).items()}
+        agg: dict[str, list[float]] = {k: [] for k in ("pg_loss", "v_loss", "entropy", "rnd_loss", "sl_loss", "clipfrac")}
+        for _ in range(cfg.epochs):
+            perm = rng.permutation(batch)
+            for s in range(0, batch, mb):
+                idx = torch.from_numpy(perm[s:s + mb])
+                logits, ve, vi, p_logits = self.net(t["obs"][idx])
+                if cfg.masked:
+                    logits = masked_logits(logits, t["masks"][idx])
+                dist = torch.distributions.Categorical(logits=logits)
+                new_logp = dist.log_prob(t["act"][idx])
+                ratio = (new_logp - t["logp"][idx]).exp()
+                a = t["adv"][idx]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+                v_loss = 0.5 * ((ve - t["ret_e"][idx]) ** 2).mean()
+                if cfg.rnd:
+                    v_loss = v_loss + 0.5 * ((vi - t["ret_i"][idx]) ** 2).mean()
+                ent = dist.entropy().mean()
+                loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+                if rnd_in is not None and rnd_tgt is not None:  # predictor trains on a random share only
+                    sub = idx[torch.rand(len(idx)) < cfg.update_proportion]
+                    if len(sub):
+                        rnd_loss = ((self.rnd_pred(rnd_in[sub]) - rnd_tgt[sub]) ** 2).mean()
+                        loss = loss + rnd_loss
+                        agg["rnd_loss"].append(float(rnd_loss.detach()))
+                if self.sl is not None:
+                    sl_loss = F.cross_entropy(p_logits, t["labels"][idx])  # type: ignore[arg-type]
+                    loss = loss + cfg.sl_lambda * sl_loss
+                    agg["sl_loss"].append(float(sl_loss.detach()))
+                self.opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], cfg.max_grad_norm)
+                self.opt.step()
+                agg["pg_loss"].append(float(pg.detach()))
+                agg["v_loss"].append(float(v_loss.detach()))
+                agg["entropy"].append(float(ent.detach()))
+                agg["clipfrac"].append(float(((ratio - 1).abs() > cfg.clip).float().mean()))
+        return {k: float(np.mean(v)) for k, v in agg.items() if v}
+
+
+def _gae(rew: np.ndarray, val: np.ndarray, last_val: np.ndarray, done: np.ndarray, gamma: float, lam: float) -> np.ndarray:
+    """GAE where ``done[t]`` marks that the episode ended after step t (the env was reset)."""
+    T = rew.shape[0]
+    adv = np.zeros_like(rew)
+    last = np.zeros_like(last_val)
+    for t in reversed(range(T)):
+        nv = last_val if t == T - 1 else val[t + 1]
+        nonterm = 1.0 - done[t]
+        delta = rew[t] + gamma * nv * nonterm - val[t]
+        last = delta + gamma * lam * nonterm * last
+        adv[t] = last
+    return adv
+
+
+def _discounted_forward(int_r: np.ndarray, gamma: float, state: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """RND's reward filter: running discounted intrinsic return per env, carried across updates."""
+    if state is None or state.shape != int_r.shape[1:]:
+        state = np.zeros(int_r.shape[1:])
+    out = np.zeros_like(int_r)
+    for t in range(int_r.shape[0]):
+        state = state * gamma + int_r[t]
+        out[t] = state
+    return out, state
+
+
+class _EpisodeLog:
+    """Counts finished episodes from the (immediately reset) envs; success = positive final reward."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.recent: deque[tuple[float, float, dict[str, int]]] = deque(maxlen=100)
+
+    def add(self, final_reward: float, info: dict[str, Any]) -> None:
+        self.n += 1
+        counts = info.get("precond", {}).get("episode", {})
+        self.recent.append((float(final_reward > 0), float(final_reward), counts))
+
+    def summary(self) -> dict[str, Any]:
+        if not self.recent:
+            return {"episodes": self.n, "success_recent": float("nan"), "return_recent": float("nan")}
+        out: dict[str, Any] = {
+            "episodes": self.n,
+            "success_recent": float(np.mean([s for s, _, _ in self.recent])),
+            "return_recent": float(np.mean([r for _, r, _ in self.recent])),
+        }
+        for k in EVENT_KINDS:
+            out[f"per_episode_{k}"] = float(np.mean([c.get(k, 0) for _, _, c in self.recent]))
+        return out
+
+
+def _tb_writer(run: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(run / "tb"))
+
+
+def _progress(total: int, initial: int) -> Any:
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True)
