@@ -405,6 +405,9 @@ class PreconditionBN:
             visit(i, [])
         return tuple(order)
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> PreconditionBN:
+        return self  # immutable after validation; its caches are internal
+
     # ---------------------------------------------------------------- structure
     @property
     def n_predicates(self) -> int:
@@ -557,7 +560,7 @@ class PreconditionBN:
         if tracker is not None:
             np.logical_or(tracker.latched, sub & self._latch, out=tracker.latched)
         unmet = ~sub
-        g = np.where(unmet.any(axis=1), unmet.argmax(axis=1), m)
+        g = np.where(unmet.any(axis=1), unmet.argmax(axis=1), m) if m else np.zeros(n, dtype=np.int64)
         mask = np.tile(self._base_mask, (n, 1))
         for a in self.structural_ids:
             mask[:, a] = legal[:, self._struct_action == a].any(axis=1)

@@ -97,6 +97,9 @@ class JsonlTracer:
             raise ValueError(f"JsonlTracer({str(self.path)!r}) is closed")
         self._fh.write(json.dumps(event.to_dict()) + "\n")
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> JsonlTracer:
+        return self  # a sink is shared, never copied (gymnasium's RecordConstructorArgs deep-copies kwargs)
+
     def close(self) -> None:
         if self._fh is not None:
             self._fh.close()

@@ -1,0 +1,99 @@
+"""stable-baselines3 glue: the sb3-contrib MaskablePPO peer row (blocking only, no auto-fire).
+
+MaskablePPO reads ``action_masks()`` through the VecEnv (``env_method``), which in SB3 2.x
+resolves attributes with ``get_wrapper_attr``; our :class:`~precondrl.placements.Observer`
+provides the method, so the BN's mask needs no extra wrapper.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.errors import CheckpointError
+
+__all__ = ["MaskablePPOAgent"]
+
+
+class MaskablePPOAgent:
+    """sb3-contrib MaskablePPO with hyper-parameters matched to our PPO loop (16 envs x 128 steps)."""
+
+    def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], seed: int = 0, hidden: int = 128,
+                 n_envs: int = 16) -> None:
+        from stable_baselines3.common.monitor import Monitor
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        self.make_env = make_env
+        self.seed = seed
+        self.hidden = hidden
+        self.venv = DummyVecEnv([lambda: Monitor(make_env()) for _ in range(n_envs)])
+        self.venv.seed(seed * 10_000)
+        self.model: Any = None
+
+    def _new_model(self, tb: str | None) -> Any:
+        from sb3_contrib import MaskablePPO
+
+        return MaskablePPO(
+            "MlpPolicy", self.venv, n_steps=128, batch_size=512, n_epochs=4, learning_rate=2.5e-4, gamma=0.999,
+            gae_lambda=0.95, ent_coef=0.01, clip_range=0.2, seed=self.seed, tensorboard_log=tb, verbose=0,
+            policy_kwargs={"net_arch": [self.hidden, self.hidden]},
+        )
+
+    def learn(self, total_steps: int, run_dir: str | Path | None = None, resume: bool = False,
+              progress: bool = False) -> list[dict[str, Any]]:
+        from sb3_contrib import MaskablePPO
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        run = Path(run_dir) if run_dir is not None else None
+        ckpt = run / "checkpoint.zip" if run else None
+        if resume:
+            if ckpt is None or not ckpt.exists():
+                raise CheckpointError(f"checkpoint {ckpt} does not exist; train first or drop --resume")
+            try:
+                self.model = MaskablePPO.load(ckpt, env=self.venv)
+            except Exception as e:  # noqa: BLE001
+                raise CheckpointError(f"checkpoint {ckpt} is corrupt: {e}") from e
+        else:
+            self.model = self._new_model(str(run / "tb") if run else None)
+        rows: list[dict[str, Any]] = []
+        fh = (run / "metrics.jsonl").open("a") if run else None
+
+        class _Log(BaseCallback):
+            def _on_rollout_end(inner) -> None:  # noqa: N805
+                eps = list(inner.model.ep_info_buffer)
+                row = {"global_step": int(inner.model.num_timesteps),
+                       "success_recent": float(np.mean([e["r"] > 0 for e in eps])) if eps else float("nan"),
+                       "return_recent": float(np.mean([e["r"] for e in eps])) if eps else float("nan")}
+                rows.append(row)
+                if fh:
+                    fh.write(json.dumps(row) + "\n")
+                    fh.flush()
+                if ckpt is not None and len(rows) % 25 == 0:
+                    inner.model.save(ckpt)
+
+            def _on_step(inner) -> bool:  # noqa: N805
+                return True
+
+        remaining = max(0, total_steps - int(self.model.num_timesteps))
+        self.model.learn(remaining, callback=_Log(), reset_num_timesteps=not resume, progress_bar=progress)
+        if ckpt is not None:
+            self.model.save(ckpt)
+        if fh:
+            fh.close()
+        return rows
+
+    def load(self, path: str | Path) -> None:
+        from sb3_contrib import MaskablePPO
+
+        if not Path(path).exists():
+            raise CheckpointError(f"checkpoint {path} does not exist")
+        self.model = MaskablePPO.load(path)
+
+    def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False) -> np.ndarray:
+        actions, _ = self.model.predict(obs, action_masks=masks, deterministic=deterministic)
+        return np.asarray(actions)

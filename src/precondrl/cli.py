@@ -1,0 +1,161 @@
+"""``precondrl`` command line: train, eval, table, bench, bn, demo.
+
+Examples::
+
+    precondrl train minigrid-om-1dlh --placement se --steps 500000 --seed 0
+    precondrl eval runs/minigrid-om-1dlh/se-s0 --episodes 500
+    precondrl eval runs/minigrid-om-1dlh/baseline-s0 --placement sv
+    precondrl table minigrid-om-1dlh --json
+    precondrl bench overhead minigrid-om-1dlh
+    precondrl bn minigrid-om-1dlh --png bn.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from precondrl.core.errors import PrecondError
+from precondrl.experiments.registry import DOMAINS, PLACEMENTS
+
+__all__ = ["main", "build_parser"]
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    out = {}
+    for p in pairs:
+        if "=" not in p:
+            raise PrecondError(f"--set expects KEY=VALUE (e.g. --set ent_coef=0.02), got {p!r}")
+        k, v = p.split("=", 1)
+        out[k.strip()] = _parse_value(v)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="precondrl", description="Action-precondition BNs for RL: SV, SE, SL.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    t = sub.add_parser("train", help="train one (ENV, placement, seed) cell into a run directory")
+    t.add_argument("env", help=f"one of {', '.join(DOMAINS)}")
+    t.add_argument("--placement", choices=PLACEMENTS, default="baseline")
+    t.add_argument("--steps", type=int, default=500_000)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default=None, help="run directory (default runs/ENV/PLACEMENT-sSEED)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--max-steps", type=int, default=None, help="env horizon (default: the paper's t_max)")
+    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="agent hyper-parameter overrides")
+    t.add_argument("--no-progress", action="store_true")
+
+    e = sub.add_parser("eval", help="success and normalised return of a run on fresh seeds")
+    e.add_argument("run_dir")
+    e.add_argument("--episodes", type=int, default=500)
+    e.add_argument("--placement", choices=PLACEMENTS, default=None, help="e.g. sv on a baseline run")
+    e.add_argument("--seed", type=int, default=None, help="first evaluation seed (default 1000000)")
+    e.add_argument("--deterministic", action="store_true", help="argmax actions instead of sampling")
+    e.add_argument("--json", action="store_true")
+
+    tb = sub.add_parser("table", help="the paper's table for ENV from result files, beside the paper's numbers")
+    tb.add_argument("env")
+    tb.add_argument("--json", action="store_true")
+    tb.add_argument("--results", default="benchmarks/results")
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="what", required=True)
+    bo = bsub.add_parser("overhead", help="raw vs SE-wrapped env steps/s, side by side")
+    bo.add_argument("env")
+    bo.add_argument("--steps", type=int, default=5000)
+    bo.add_argument("--repeats", type=int, default=12)
+    bo.add_argument("--json", action="store_true")
+
+    g = sub.add_parser("bn", help="draw the domain's precondition BN")
+    g.add_argument("env")
+    g.add_argument("--png", default=None, help="image file (.png/.svg)")
+    g.add_argument("--dot", default=None, help="write the DOT source here")
+
+    d = sub.add_parser("demo", help="train SE briefly and compare with a random policy and the raw env")
+    d.add_argument("--steps", type=int, default=150_000)
+    d.add_argument("--episodes", type=int, default=100)
+    d.add_argument("--out", default="runs/demo")
+    return ap
+
+
+def _cmd_train(a: argparse.Namespace) -> None:
+    from precondrl.experiments.runs import train
+
+    run = train(a.env, a.placement, a.steps, a.seed, a.out, resume=a.resume, progress=not a.no_progress,
+                max_steps=a.max_steps, agent_overrides=_overrides(a.set))
+    print(f"run written to {run}")
+
+
+def _cmd_eval(a: argparse.Namespace) -> None:
+    from precondrl.experiments.runs import EVAL_SEED, evaluate_run
+
+    res = evaluate_run(a.run_dir, a.episodes, a.seed if a.seed is not None else EVAL_SEED, a.placement,
+                       a.deterministic)
+    if a.json:
+        print(json.dumps({k: v for k, v in res.items() if k not in ("success", "lengths")}, indent=1))
+    else:
+        print(f"{res['placement']}: success {100 * res['success_rate']:.1f} % over {res['episodes']} episodes, "
+              f"normalised return {res['norm_return']:.3f}, trace {res['trace_counts']}")
+
+
+def _cmd_table(a: argparse.Namespace) -> None:
+    from precondrl.experiments.tables import collect_rows, format_table
+
+    rows = collect_rows(a.env, a.results)
+    print(json.dumps(rows, indent=1) if a.json else format_table(a.env, rows))
+
+
+def _cmd_bench(a: argparse.Namespace) -> None:
+    from precondrl.experiments.bench import overhead
+
+    res = overhead(a.env, a.steps, a.repeats)
+    if a.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print(f"raw {res['raw_steps_per_s']:.0f} steps/s, SE-wrapped {res['se_steps_per_s']:.0f} steps/s, "
+              f"ratio {res['ratio_median']:.3f} (median of {res['chunks']} chunks, "
+              f"{res['ratio_min']:.3f}..{res['ratio_max']:.3f})")
+
+
+def _cmd_bn(a: argparse.Namespace) -> None:
+    from precondrl.experiments.registry import get_domain
+
+    bn = get_domain(a.env).make_bn()
+    if a.dot:
+        with open(a.dot, "w") as fh:
+            fh.write(bn.to_dot())
+        print(f"DOT written to {a.dot}")
+    if a.png:
+        print(f"BN drawn to {bn.render(a.png)}")
+    if not a.dot and not a.png:
+        print(json.dumps(bn.spec(), indent=1))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        if a.cmd == "demo":
+            from precondrl.experiments.demo import demo
+
+            demo(a.steps, a.episodes, a.out)
+        else:
+            {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn}[a.cmd](a)
+    except PrecondError as err:
+        print(f"precondrl: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

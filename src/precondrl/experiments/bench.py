@@ -1,0 +1,67 @@
+"""BN overhead: raw env steps/s vs SE-wrapped steps/s, measured side by side in one run.
+
+SE changes the dynamics (it fires structural actions), so a raw env fed the same random
+navigation actions would follow other trajectories (other episode lengths, other reset
+counts). To measure only the wrapper's cost, each chunk first runs SE on a seeded random
+navigation sequence, then replays on the raw env exactly the actions SE executed, with the same
+reset seeds at the same steps. Chunks alternate, and the median of the per-chunk ratios is
+reported, which is robust to the noise of a shared machine.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from precondrl.experiments.registry import get_domain
+
+__all__ = ["overhead"]
+
+
+def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) -> tuple[float, list[int], set[int]]:
+    """Step ``env``; reset with the next seed after an episode end (own ends, or the given ones)."""
+    nav = env.get_wrapper_attr("bn").navigation if ends is None else None
+    env.reset(seed=seeds[0])
+    k, executed, own_ends = 1, [], set()
+    t0 = time.perf_counter()
+    for i, a in enumerate(actions):
+        _, _, term, trunc, info = env.step(a)
+        if ends is None:
+            event = info["precond"]["event"]
+            executed.append(event.executed_action if event is not None else nav[a])
+            done = term or trunc
+            if done:
+                own_ends.add(i)
+        else:
+            done = i in ends
+        if done:
+            env.reset(seed=seeds[k])
+            k += 1
+    return time.perf_counter() - t0, executed, own_ends
+
+
+def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) -> dict[str, Any]:
+    """Raw and SE-wrapped steps/s (medians over alternating chunks) and the median ratio."""
+    dom = get_domain(env_id)
+    from precondrl.placements.wrappers import Enforcer
+
+    raw = dom.make_env("raw")
+    se = Enforcer(dom.make_env("raw"), dom.make_bn())
+    rng = np.random.default_rng(seed)
+    n_nav = int(se.action_space.n)
+    t_raw, t_se = [], []
+    for r in range(repeats):
+        actions = [int(a) for a in rng.integers(n_nav, size=steps)]
+        seeds = list(range(seed * 1_000_000 + r * steps, seed * 1_000_000 + (r + 1) * steps + 1))
+        ts, executed, ends = _run(se, actions, seeds, None)
+        tr, _, _ = _run(raw, executed, seeds, ends)
+        t_se.append(ts)
+        t_raw.append(tr)
+    ratio = np.array(t_raw) / np.array(t_se)
+    return {"env_id": env_id, "steps_per_chunk": steps, "chunks": repeats,
+            "raw_steps_per_s": round(steps / float(np.median(t_raw)), 1),
+            "se_steps_per_s": round(steps / float(np.median(t_se)), 1),
+            "ratio_median": round(float(np.median(ratio)), 4),
+            "ratio_min": round(float(ratio.min()), 4), "ratio_max": round(float(ratio.max()), 4)}

@@ -1,0 +1,68 @@
+"""Benchmarks by ENV id: how to build their envs, BN, agents and what the paper reported."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+
+from precondrl.core.bn import PreconditionBN
+from precondrl.core.errors import UnknownEnvError
+
+__all__ = ["Domain", "get_domain", "DOMAINS", "PLACEMENTS"]
+
+PLACEMENTS = ("baseline", "sv", "se", "sl", "maskable_ppo")
+
+
+@dataclass(frozen=True)
+class Domain:
+    """One benchmark.
+
+    Attributes:
+        env_id: precondrl's id (``minigrid-om-1dlh``).
+        gym_id: the underlying Gymnasium id.
+        make_env: ``(placement, max_steps=..., flat=..., tracer=...) -> env``.
+        make_bn: builds the domain's precondition BN.
+        t_max: horizon the normalised return divides by.
+        paper: the paper's rows, ``{method: {env_steps, success_mean, success_std, norm_return}}``.
+    """
+
+    env_id: str
+    gym_id: str
+    make_env: Callable[..., gym.Env[Any, Any]]
+    make_bn: Callable[[], PreconditionBN]
+    t_max: int
+    paper: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def _minigrid() -> Domain:
+    from precondrl.domains import obstructed_maze as om
+
+    paper = {
+        "baseline": {"env_steps": 10e6, "success_mean": 0.888, "success_std": 0.061, "norm_return": 0.83},
+        "sv": {"env_steps": 10e6, "success_mean": 0.900, "success_std": 0.084, "norm_return": 0.84},
+        "se": {"env_steps": 10e6, "success_mean": 0.982, "success_std": 0.003, "norm_return": 0.92},
+        "sl": {"env_steps": 10e6, "success_mean": 0.938, "success_std": 0.073, "norm_return": 0.88},
+    }
+    return Domain("minigrid-om-1dlh", om.ENV_ID, om.make_env, om.make_bn, om.DEFAULT_MAX_STEPS, paper)
+
+
+_FACTORIES: dict[str, Callable[[], Domain]] = {"minigrid-om-1dlh": _minigrid}
+_PLANNED = {"fetch-pick-place": "issue 3", "astoria-taxi": "issue 4"}
+DOMAINS = tuple(_FACTORIES)
+
+
+def get_domain(env_id: str) -> Domain:
+    """Look up a benchmark by ENV id.
+
+    Raises:
+        UnknownEnvError: the id is not registered (the message lists the ids that are).
+    """
+    if env_id in _FACTORIES:
+        return _FACTORIES[env_id]()
+    if env_id in _PLANNED:
+        raise UnknownEnvError(f"ENV {env_id!r} is planned ({_PLANNED[env_id]}) but not implemented yet; "
+                              f"available: {', '.join(DOMAINS)}")
+    raise UnknownEnvError(f"unknown ENV {env_id!r}; available: {', '.join(DOMAINS)}")

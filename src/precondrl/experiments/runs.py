@@ -1,0 +1,258 @@
+"""Run directories: train into one, evaluate from one. Training writes only into its own directory.
+
+A run directory holds ``config.json`` (what was asked), ``meta.json`` (git commit, package
+versions, timings), ``metrics.jsonl`` (one row per update), ``tb/`` (TensorBoard),
+``checkpoint.pt`` (resumable, written atomically) and, after ``eval``, ``eval_<placement>.json``
+plus ``trace_<placement>.jsonl`` (every structural firing, block and override).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from precondrl.core.errors import CheckpointError, PrecondError
+from precondrl.core.trace import EVENT_KINDS, JsonlTracer
+from precondrl.experiments.registry import PLACEMENTS, get_domain
+
+__all__ = ["train", "evaluate_run", "run_episodes", "load_agent", "EVAL_SEED"]
+
+EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("precondrl", "numpy", "gymnasium", "minigrid", "torch", "stable-baselines3", "sb3-contrib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _git_commit() -> str | None:
+    try:
+        res = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        commit = res.stdout.strip() if res.returncode == 0 else None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=5, cwd=Path(__file__).resolve().parent).stdout.strip()
+        return f"{commit}{'-dirty' if dirty else ''}" if commit else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _check_placement(placement: str) -> None:
+    if placement not in PLACEMENTS:
+        raise PrecondError(f"unknown placement {placement!r}; use one of {', '.join(PLACEMENTS)}")
+
+
+def _sl_spec(bn: Any) -> Any:
+    from precondrl.agents.ppo_rnd import SLSpec
+
+    return SLSpec(bn, tail=bn.feature_dim + bn.n_subgoals + 1)
+
+
+def _train_placement(placement: str) -> str:
+    # SV trains BN-unaware (exactly the baseline) and is applied at inference only
+    return "baseline" if placement == "sv" else placement
+
+
+def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> Any:
+    dom = get_domain(config["env_id"])
+    placement = eval_placement or _train_placement(config["placement"])
+    max_steps = int(config["max_steps"])
+
+    def make() -> Any:
+        return dom.make_env(placement, max_steps=max_steps)
+
+    if config["placement"] == "maskable_ppo":
+        from precondrl.agents.sb3 import MaskablePPOAgent
+
+        return MaskablePPOAgent(make, seed=int(config["seed"]))
+    from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig
+
+    cfg = PPORNDConfig(**config["agent_config"])
+    sl = _sl_spec(dom.make_bn()) if config["placement"] == "sl" else None
+    return PPORND(make, cfg, sl=sl)
+
+
+def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
+          resume: bool = False, progress: bool = True, max_steps: int | None = None,
+          agent_overrides: dict[str, Any] | None = None) -> Path:
+    """Train one (ENV, placement, seed) cell into a run directory and return it.
+
+    Raises:
+        UnknownEnvError: unknown ENV id.
+        CheckpointError: ``resume`` without a readable checkpoint.
+        PrecondError: the directory already holds a run and ``resume`` is False.
+    """
+    dom = get_domain(env_id)
+    _check_placement(placement)
+    run = Path(out) if out is not None else Path("runs") / env_id / f"{placement}-s{seed}"
+    cfg_path = run / "config.json"
+    if resume:
+        if not cfg_path.exists():
+            raise CheckpointError(f"cannot resume: {str(run)!r} has no config.json (no run was started there)")
+        config = json.loads(cfg_path.read_text())
+    else:
+        if cfg_path.exists():
+            raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
+        from precondrl.agents.ppo_rnd import PPORNDConfig
+
+        agent_cfg = asdict(PPORNDConfig(total_steps=steps, seed=seed, **(agent_overrides or {})))
+        config = {"env_id": env_id, "placement": placement, "steps": steps, "seed": seed,
+                  "max_steps": max_steps or dom.t_max, "t_max": dom.t_max,
+                  "agent": "maskable_ppo" if placement == "maskable_ppo" else "ppo_rnd",
+                  "agent_config": agent_cfg}
+        run.mkdir(parents=True, exist_ok=True)
+        cfg_path.write_text(json.dumps(config, indent=2))
+    meta_path = run / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    meta.setdefault("sessions", []).append({"git_commit": _git_commit(), "versions": _versions(),
+                                            "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": resume})
+    meta_path.write_text(json.dumps(meta, indent=2))
+    agent = _build_agent(config)
+    t0 = time.perf_counter()
+    if config["placement"] == "maskable_ppo":
+        agent.learn(int(config["steps"]), run, resume=resume, progress=progress)
+    else:
+        agent.learn(run, resume=resume, progress=progress)
+    meta["sessions"][-1]["wall_s"] = round(time.perf_counter() - t0, 1)
+    meta["finished"] = True
+    meta_path.write_text(json.dumps(meta, indent=2))
+    return run
+
+
+def load_agent(run_dir: str | Path, eval_placement: str | None = None) -> tuple[Any, dict[str, Any]]:
+    """Rebuild a run's agent from its config and final checkpoint."""
+    run = Path(run_dir)
+    cfg_path = run / "config.json"
+    if not cfg_path.exists():
+        raise CheckpointError(f"{str(run)!r} is not a run directory (no config.json)")
+    config = json.loads(cfg_path.read_text())
+    agent = _build_agent(config, eval_placement)
+    agent.load(run / ("checkpoint.zip" if config["placement"] == "maskable_ppo" else "checkpoint.pt"))
+    return agent, config
+
+
+def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
+                 episodes: int, seed: int, n_envs: int = 16, t_max: int | None = None,
+                 use_masks: bool = False) -> dict[str, Any]:
+    """Run exactly ``episodes`` episodes with seeds ``seed .. seed + episodes - 1`` (no length bias).
+
+    ``policy(obs_batch, masks_or_None) -> actions``. Returns success rate, normalised return
+    (paper: success x (1 - 0.9 t_bar / t_max), t_bar = mean solved length), per-episode lists and
+    summed trace counts.
+    """
+    n_envs = min(n_envs, episodes)
+    envs = [make_env() for _ in range(n_envs)]
+    next_seed = 0
+    active: list[int | None] = [None] * n_envs
+    obs: list[Any] = [None] * n_envs
+    lengths: dict[int, int] = {}
+    results: dict[int, tuple[bool, int, float]] = {}
+    counts = dict.fromkeys(EVENT_KINDS, 0)
+    for i, e in enumerate(envs):
+        if next_seed < episodes:
+            obs[i], _ = e.reset(seed=seed + next_seed)
+            active[i], lengths[next_seed] = next_seed, 0
+            next_seed += 1
+    while any(a is not None for a in active):
+        idx = [i for i, a in enumerate(active) if a is not None]
+        batch = np.stack([obs[i] for i in idx])
+        masks = np.stack([envs[i].get_wrapper_attr("action_masks")() for i in idx]) if use_masks else None
+        acts = policy(batch, masks)
+        for j, i in enumerate(idx):
+            ep = active[i]
+            assert ep is not None
+            o, r, term, trunc, info = envs[i].step(int(acts[j]))
+            lengths[ep] += 1
+            obs[i] = o
+            if term or trunc:
+                results[ep] = (bool(r > 0), lengths[ep], float(r))
+                for k, v in info.get("precond", {}).get("episode", {}).items():
+                    counts[k] += v
+                if next_seed < episodes:
+                    obs[i], _ = envs[i].reset(seed=seed + next_seed)
+                    active[i], lengths[next_seed] = next_seed, 0
+                    next_seed += 1
+                else:
+                    active[i] = None
+    for e in envs:
+        e.close()
+    succ = np.array([results[k][0] for k in range(episodes)])
+    lens = np.array([results[k][1] for k in range(episodes)])
+    rate = float(succ.mean())
+    t_bar = float(lens[succ].mean()) if succ.any() else float("nan")
+    norm = rate * (1 - 0.9 * t_bar / t_max) if (t_max and succ.any()) else 0.0
+    return {"episodes": episodes, "success_rate": rate, "norm_return": norm, "mean_solved_length": t_bar,
+            "mean_return": float(np.mean([results[k][2] for k in range(episodes)])), "trace_counts": counts,
+            "success": succ.astype(int).tolist(), "lengths": lens.tolist()}
+
+
+def evaluate_run(run_dir: str | Path, episodes: int = 500, seed: int = EVAL_SEED, placement: str | None = None,
+                 deterministic: bool = False) -> dict[str, Any]:
+    """Evaluate a run on fresh seeds; ``placement="sv"`` on a baseline run applies the verifier.
+
+    Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory.
+    """
+    run = Path(run_dir)
+    cfg_path = run / "config.json"
+    if not cfg_path.exists():
+        raise CheckpointError(f"{str(run)!r} is not a run directory (no config.json)")
+    config = json.loads(cfg_path.read_text())
+    placement = placement or config["placement"]
+    _check_placement(placement)
+    trained = _train_placement(config["placement"])
+    if placement == "sv" and trained != "baseline":
+        raise PrecondError(f"SV is evaluated on a BN-unaware (baseline) policy; {str(run)!r} trained {trained!r}")
+    if placement not in ("sv", config["placement"], trained):
+        raise PrecondError(f"run {str(run)!r} trained {config['placement']!r}; it can be evaluated as that or, "
+                           "for a baseline, as 'sv'")
+    env_placement = "sv" if placement == "sv" else trained
+    agent, _ = load_agent(run, env_placement)
+    dom = get_domain(config["env_id"])
+    trace_path = run / f"trace_{placement}.jsonl"
+    trace_path.unlink(missing_ok=True)
+    tracer = JsonlTracer(trace_path)
+    import torch
+
+    gen = torch.Generator().manual_seed(seed)
+
+    def policy(obs: np.ndarray, masks: np.ndarray | None) -> np.ndarray:
+        if config["placement"] == "maskable_ppo":
+            return agent.act(obs, masks, deterministic=deterministic)
+        return agent.act(obs, masks, deterministic=deterministic, rng=gen)
+
+    t0 = time.perf_counter()
+    res = run_episodes(lambda: dom.make_env(env_placement, max_steps=int(config["max_steps"]), tracer=tracer),
+                       policy, episodes, seed, t_max=dom.t_max,
+                       use_masks=config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked")))
+    tracer.close()
+    res.update({"placement": placement, "run_placement": config["placement"], "env_id": config["env_id"],
+                "seed": config["seed"], "env_steps": _trained_steps(run, config), "eval_seed": seed,
+                "max_steps": config["max_steps"], "t_max": dom.t_max, "deterministic": deterministic,
+                "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
+    (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
+    return res
+
+
+def _trained_steps(run: Path, config: dict[str, Any]) -> int:
+    """Env steps actually trained (last metrics row), not the requested budget."""
+    last = None
+    mpath = run / "metrics.jsonl"
+    if mpath.exists():
+        for line in mpath.read_text().splitlines():
+            if line.strip():
+                last = line
+    return int(json.loads(last)["global_step"]) if last else int(config["steps"])

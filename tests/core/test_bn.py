@@ -1,0 +1,177 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from precondrl import (
+    BNValidationError,
+    CycleError,
+    InvalidActionError,
+    Predicate,
+    PreconditionBN,
+    RuleSyntaxError,
+    State,
+    StructuralAction,
+    Subgoal,
+    UnknownNameError,
+)
+from toys import key_door_bn
+
+
+def _bn(**kw):
+    base = dict(
+        n_actions=3,
+        states=[State("x", lambda o: o[..., 0])],
+        predicates=[Predicate("p", ("x",), lambda x: x > 0), Predicate("q", ("x",), lambda x: x > 1)],
+        subgoals=[Subgoal("g1", "p", latch=True), Subgoal("g2", "g1 & q")],
+        structural=[StructuralAction("act", 2, "p & ~g2", serves="g2")],
+    )
+    base.update(kw)
+    return PreconditionBN(**base)
+
+
+def test_structure_defaults():
+    bn = _bn()
+    assert bn.navigation == (0, 1) and bn.structural_ids == (2,) and bn.inert == ()
+    assert bn.kind_of(0) == "navigation" and bn.kind_of(2) == "structural"
+    assert ("p", "g1") in bn.edges() and ("g2", "act") in bn.edges()
+
+
+def test_cyclic_subgoals_raise():
+    with pytest.raises(CycleError, match="g1 -> g2 -> g1|g2 -> g1 -> g2"):
+        _bn(subgoals=[Subgoal("g1", "g2"), Subgoal("g2", "g1")])
+
+
+def test_unknown_name_in_rule_suggests_fix():
+    with pytest.raises(UnknownNameError, match=r"'pp'.*did you mean 'p'"):
+        _bn(structural=[StructuralAction("act", 2, "pp & q")])
+
+
+def test_unknown_parent_state():
+    with pytest.raises(UnknownNameError, match="not a state"):
+        _bn(predicates=[Predicate("p", ("y",), lambda y: y)])
+
+
+def test_malformed_rule_expression():
+    with pytest.raises(RuleSyntaxError):
+        _bn(structural=[StructuralAction("act", 2, "p & | q")])
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(structural=[StructuralAction("act", 7, "p")]), "out of range"),
+        (dict(navigation=(0, 2)), "both navigation and structural"),
+        (dict(navigation=()), "no navigation action"),
+        (dict(structural=[]), "no structural action"),
+        (dict(structural=[StructuralAction("act", 2, None)]), "has no rule"),  # type: ignore[arg-type]
+        (dict(structural=[StructuralAction("p", 2, "q")]), "declared twice"),
+        (dict(structural=[StructuralAction("act", 2, "p", serves="nope")]), "not a subgoal"),
+        (dict(noop_action=2), "structural"),
+        (dict(n_actions=0), "positive"),
+        (dict(predicates=[Predicate("p", "x", lambda x: x)]), "tuple of state names"),
+    ],
+)
+def test_bad_bns_raise_typed_errors(kw, match):
+    with pytest.raises(BNValidationError, match=match):
+        _bn(**kw)
+
+
+def test_latching_and_active_subgoal():
+    bn = _bn()
+    tr = bn.new_tracker()
+    ev = bn.evaluate(np.array([1.0]), tracker=tr)  # p true -> g1 latches
+    assert ev.values()["g1"] and ev.active_subgoal_name == "g2" and ev.legal.tolist() == [True]
+    ev = bn.evaluate(np.array([0.0]), tracker=tr)  # p false now, g1 stays latched
+    assert ev.values()["g1"] and not ev.values()["p"]
+    ev = bn.evaluate(np.array([0.0]))  # no tracker: nothing latches
+    assert not ev.values()["g1"] and ev.active_subgoal_name == "g1"
+    tr.reset()
+    assert not bn.evaluate(np.array([0.0]), tracker=tr).values()["g1"]
+
+
+def test_mask_and_explain():
+    bn = key_door_bn()
+    obs = np.array([2 / 7, 0, 0], np.float32)
+    ev = bn.evaluate(obs)
+    assert ev.action_mask.tolist() == [True, True, True, False, False]
+    text = str(bn.explain(3, obs))
+    assert "ILLEGAL" in text and "at_door=F" in text and "toggle_door" in text
+    assert bn.explain(2, obs).legal and "navigation" in str(bn.explain(0, obs))
+    with pytest.raises(InvalidActionError, match="out of range"):
+        bn.explain(9, obs)
+    with pytest.raises(InvalidActionError):
+        bn.check_action(1.5)
+
+
+def test_to_dot_and_render(tmp_path):
+    bn = key_door_bn()
+    dot = bn.to_dot()
+    assert '"at_key" -> "pickup_key"' in dot and "style=dashed" in dot
+    out = bn.render(str(tmp_path / "bn.png"))
+    assert (tmp_path / "bn.png").stat().st_size > 1000 and out.endswith("bn.png")
+    with pytest.raises(ValueError, match=".png"):
+        bn.render(str(tmp_path / "bn.txt"))
+
+
+# ---------------------------------------------------------------- random BNs (shared with placement tests)
+@st.composite
+def random_bn(draw):
+    k = draw(st.integers(1, 5))
+    names = [f"p{j}" for j in range(k)]
+    m = draw(st.integers(0, 3))
+
+    def expr(pool):
+        leaf = st.sampled_from(pool)
+        e = st.recursive(leaf, lambda kids: st.one_of(
+            kids.map(lambda a: f"~{a}"),
+            st.tuples(kids, kids).map(lambda t: f"({t[0]} & {t[1]})"),
+            st.tuples(kids, kids).map(lambda t: f"({t[0]} | {t[1]})")), max_leaves=4)
+        return draw(e)
+
+    subgoals = []
+    for i in range(m):
+        subgoals.append(Subgoal(f"g{i}", expr(names + [f"g{j}" for j in range(i)]), latch=draw(st.booleans())))
+    pool = names + [g.name for g in subgoals]
+    n_actions = draw(st.integers(2, 6))
+    n_struct = draw(st.integers(1, 4))
+    ids = [draw(st.integers(1, n_actions - 1)) for _ in range(n_struct)]
+    structural = [
+        StructuralAction(f"s{i}", ids[i], expr(pool), serves=draw(st.sampled_from([None] + [g.name for g in subgoals])))
+        for i in range(n_struct)
+    ]
+    nav = [a for a in range(n_actions) if a not in ids]
+    noop = None
+    if len(nav) > 1 and draw(st.booleans()):
+        noop = nav.pop()
+    bn = PreconditionBN(
+        n_actions=n_actions,
+        states=[State("bits", lambda o: np.asarray(o)[..., :k])],
+        predicates=[Predicate(n, ("bits",), (lambda j: lambda b: b[..., j] > 0)(j)) for j, n in enumerate(names)],
+        subgoals=subgoals,
+        structural=structural,
+        navigation=nav,
+        noop_action=noop,
+    )
+    return bn
+
+
+@settings(max_examples=60, deadline=None)
+@given(random_bn(), st.data())
+def test_batched_and_single_evaluation_agree(bn, data):
+    n = data.draw(st.integers(1, 8))
+    steps = data.draw(st.integers(1, 4))
+    rng = np.random.default_rng(data.draw(st.integers(0, 10**6)))
+    batch_tracker = bn.new_tracker(n)
+    trackers = [bn.new_tracker() for _ in range(n)]
+    for _ in range(steps):
+        obs = rng.integers(0, 2, size=(n, 5))
+        be = bn.evaluate_batch(obs, tracker=batch_tracker)
+        for i in range(n):
+            ev = bn.evaluate(obs[i], tracker=trackers[i])
+            assert be.predicates[i].tolist() == ev.predicates.tolist()
+            assert be.subgoals[i].tolist() == ev.subgoals.tolist()
+            assert be.legal[i].tolist() == ev.legal.tolist()
+            assert int(be.active_subgoal[i]) == ev.active_subgoal
+            assert be.action_mask[i].tolist() == ev.action_mask.tolist()
+            assert ev.action_mask[list(bn.navigation)].all()  # a mask is never empty

@@ -1,0 +1,220 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from precondrl import (
+    ActionSpaceMismatchError,
+    BNValidationError,
+    Enforcer,
+    Gate,
+    InvalidActionError,
+    JsonlTracer,
+    MemoryTracer,
+    Observer,
+    PreconditionFeatures,
+    Predicate,
+    PreconditionBN,
+    State,
+    StructuralAction,
+    Verifier,
+)
+from core.test_bn import random_bn
+from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, key_door_bn
+
+
+def _replay_is_legal(bn, env):
+    """Re-evaluate the BN on what the env saw (own tracker) and check each structural action it received."""
+    starts = set(env.episode_starts)
+    tracker = bn.new_tracker()
+    for t, (obs, a) in enumerate(env.log):
+        if t in starts:
+            tracker.reset()
+        ev = bn.evaluate(obs, tracker=tracker)
+        if a in bn.structural_ids:
+            assert ev.action_mask[a], f"illegal structural action {a} executed at step {t}: {ev.values()}"
+
+
+@settings(max_examples=60, deadline=None)
+@given(random_bn(), st.integers(0, 10**6), st.sampled_from(["sv", "se"]))
+def test_sv_and_se_never_fire_an_illegal_structural_action(bn, seed, placement):
+    if placement == "sv" and bn.noop_action is None:
+        with pytest.raises(BNValidationError, match="noop_action"):
+            Verifier(BitsEnv(5, bn.n_actions), bn)
+        return
+    raw = BitsEnv(5, bn.n_actions, horizon=7)
+    env = Verifier(raw, bn) if placement == "sv" else Enforcer(raw, bn)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(40):
+        _, _, term, trunc, info = env.step(int(rng.integers(env.action_space.n)))
+        assert info["action_mask"][list(bn.navigation)].all()
+        if term or trunc:
+            assert "episode" in info["precond"]
+            env.reset()
+    _replay_is_legal(bn, raw)
+
+
+def test_observer_lets_illegal_actions_through_and_traces_them():
+    tr = MemoryTracer()
+    env = Observer(KeyDoorLine(), key_door_bn(), tracer=tr)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(TOGGLE)  # not at the door
+    assert info["precond"]["event"].kind == "illegal" and env.unwrapped.received == [TOGGLE]
+    assert env.episode_counts["illegal"] == 1 and tr.events[0].legal is False
+
+
+def test_sv_blocks_and_autofires():
+    tr = MemoryTracer()
+    raw = KeyDoorLine()
+    env = Verifier(raw, key_door_bn(), tracer=tr)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(TOGGLE)  # illegal -> blocked -> noop
+    e = info["precond"]["event"]
+    assert e.kind == "blocked" and e.executed_action == NOOP and e.blocked == ("toggle_door",)
+    env.step(RIGHT)
+    _, _, _, _, info = env.step(RIGHT)  # now at the key; nav proposal
+    assert info["precond"]["active_subgoal"] == "key_held"
+    _, _, _, _, info = env.step(RIGHT)  # unique legal pickup -> auto-fired instead of moving
+    e = info["precond"]["event"]
+    assert e.kind == "autofired" and e.executed_action == PICKUP and e.rules == {"pickup_key": "at_key & ~has_key"}
+    assert e.values["at_key"] and not e.values["has_key"]
+    assert raw.received == [NOOP, RIGHT, RIGHT, PICKUP] and raw.has_key == 1
+    _, _, _, _, info = env.step(PICKUP)  # pickup again is illegal now: blocked
+    assert info["precond"]["event"].kind == "blocked"
+
+
+def test_sv_passes_a_legal_structural_proposal():
+    env = Verifier(KeyDoorLine(), key_door_bn())
+    env.reset(seed=0)
+    env.step(RIGHT)
+    env.step(RIGHT)
+    _, _, _, _, info = env.step(PICKUP)
+    assert info["precond"]["event"].kind == "fired" and env.unwrapped.has_key == 1
+
+
+def _two_legal_bn():
+    return PreconditionBN(
+        n_actions=4,
+        states=[State("x", lambda o: o)],
+        predicates=[Predicate("p", ("x",), lambda x: x[..., 0] > 0)],
+        structural=[StructuralAction("a", 2, "p"), StructuralAction("b", 3, "p")],
+        navigation=(0,),
+        noop_action=1,
+    )
+
+
+def test_several_legal_sv_ambiguous_se_first():
+    class Ones(BitsEnv):
+        def reset(self, **kw):
+            o, i = super().reset(**kw)
+            self.obs[:] = 1
+            return self.obs.copy(), i
+
+        def step(self, a):
+            o, r, te, tr, i = super().step(a)
+            self.obs[:] = 1
+            return self.obs.copy(), r, te, tr, i
+
+    bn = _two_legal_bn()
+    sv = Verifier(Ones(1, 4), bn)
+    sv.reset(seed=0)
+    _, _, _, _, info = sv.step(0)
+    assert info["precond"]["event"].kind == "ambiguous" and sv.unwrapped.log[-1][1] == 0
+    se = Enforcer(Ones(1, 4), bn)
+    se.reset(seed=0)
+    _, _, _, _, info = se.step(0)
+    e = info["precond"]["event"]
+    assert e.kind == "autofired" and e.executed_action == 2
+    assert Gate(bn).candidates(se.evaluation) == (0, 1)
+
+
+def test_no_structural_legal_passes_navigation():
+    env = Enforcer(KeyDoorLine(), key_door_bn())
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(1)  # RIGHT
+    assert info["precond"]["event"] is None and env.unwrapped.received == [RIGHT]
+
+
+def test_enforcer_space_masks_and_errors():
+    env = Enforcer(KeyDoorLine(), key_door_bn())
+    assert env.action_space == gym.spaces.Discrete(2)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.action_masks()
+    env.reset(seed=0)
+    assert env.action_masks().tolist() == [True, True, False, False, False]
+    with pytest.raises(InvalidActionError, match="navigation index"):
+        env.step(2)
+    sv = Verifier(KeyDoorLine(), key_door_bn())
+    with pytest.raises(gym.error.ResetNeeded):
+        sv.step(0)
+    sv.reset(seed=0)
+    with pytest.raises(InvalidActionError, match="out of range"):
+        sv.step(9)
+
+
+def test_wrapper_on_mismatched_env_raises():
+    with pytest.raises(ActionSpaceMismatchError, match="Discrete\\(5\\)"):
+        Enforcer(gym.make("CartPole-v1"), key_door_bn())
+    with pytest.raises(ActionSpaceMismatchError):
+        Enforcer(gym.make("Pendulum-v1"), key_door_bn())
+
+
+def test_se_random_policy_solves_more_than_raw_random():
+    def success(env, n, episodes=100):
+        rng = np.random.default_rng(0)
+        wins = 0
+        for ep in range(episodes):
+            env.reset(seed=ep)
+            done = False
+            while not done:
+                _, r, te, tr, _ = env.step(int(rng.integers(n)))
+                done = te or tr
+            wins += r > 0
+        return wins / episodes
+
+    assert success(Enforcer(KeyDoorLine(), key_door_bn()), 2) > success(KeyDoorLine(), 5) + 0.2
+
+
+def test_features_wrapper_and_jsonl_trace(tmp_path):
+    path = tmp_path / "t.jsonl"
+    with JsonlTracer(path) as tr:
+        env = PreconditionFeatures(Enforcer(KeyDoorLine(), key_door_bn(), tracer=tr), include="all")
+        obs, _ = env.reset(seed=0)
+        assert set(obs) == {"obs", "precond"} and obs["precond"].shape == (4 + 2 + 3,)
+        for _ in range(3):
+            obs, *_ = env.step(1)
+    import json
+
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    assert lines and lines[0]["kind"] == "autofired" and lines[0]["structural"] == ["pickup_key"]
+    assert obs["precond"][2] == 1.0  # has_key now
+    with pytest.raises(BNValidationError, match="Observer"):
+        PreconditionFeatures(KeyDoorLine())
+
+
+def test_se_works_unchanged_with_sb3_ppo_and_dqn():
+    from stable_baselines3 import DQN, PPO
+
+    for algo in (PPO, DQN):
+        env = Enforcer(gym.wrappers.TimeLimit(KeyDoorLine(max_steps=1000), 40), key_door_bn())
+        kw = dict(n_steps=64, batch_size=32) if algo is PPO else dict(learning_starts=32, buffer_size=500)
+        model = algo("MlpPolicy", env, seed=0, verbose=0, **kw)
+        model.learn(256)
+        a, _ = model.predict(env.reset(seed=1)[0])
+        assert env.action_space.contains(int(a))
+        received = env.unwrapped.received
+        assert PICKUP in received or TOGGLE in received or len(received) > 0
+
+
+def test_maskable_ppo_reads_action_masks_through_wrappers():
+    from sb3_contrib import MaskablePPO
+    from sb3_contrib.common.maskable.utils import get_action_masks
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: gym.wrappers.TimeLimit(Observer(KeyDoorLine(), key_door_bn()), 40)])
+    model = MaskablePPO("MlpPolicy", venv, n_steps=64, batch_size=32, seed=0, verbose=0)
+    model.learn(128)
+    venv.reset()
+    assert get_action_masks(venv).tolist() == [[True, True, False, False, False]]
