@@ -52,12 +52,12 @@ class PPORNDConfig:
     """envs stepped in this process (subprocess envs do not pay on 2 cores)"""
     n_steps: int = 128
     """rollout length per env and update"""
-    epochs: int = 4
-    minibatches: int = 4
+    epochs: int = 8
+    minibatches: int = 8
     lr: float = 2.5e-4
     anneal_lr: bool = True
-    gamma: float = 0.999
-    """extrinsic discount"""
+    gamma: float = 0.99
+    """extrinsic discount (MiniGrid's reward already decays with episode length)"""
     int_gamma: float = 0.99
     """intrinsic discount"""
     gae_lambda: float = 0.95
@@ -202,7 +202,7 @@ class PPORND:
             self.rnd_target = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=False).requires_grad_(False)
             self.rnd_pred = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=True)
             params += list(self.rnd_pred.parameters())
-        self.opt = torch.optim.Adam(params, lr=config.lr, eps=1e-5)
+        self.opt = torch.optim.Adam(params, lr=config.lr, eps=1e-5, foreach=True)
         self.obs_rms = RunningMeanStd((self.obs_dim,))
         self.ret_rms = RunningMeanStd(())
         self.update_idx = 0
@@ -317,6 +317,7 @@ class PPORND:
                 for g in self.opt.param_groups:
                     g["lr"] = cfg.lr * (1.0 - self.update_idx / n_updates)
             # -------------------------------------------------------------- rollout
+            t_roll = time.perf_counter()
             for t in range(T):
                 obs_b[t] = obs
                 if cfg.masked:
@@ -367,13 +368,16 @@ class PPORND:
             ret_e, ret_i = adv_e + vext_b, adv_i + vint_b
             adv = cfg.ext_coef * adv_e + (cfg.int_coef * adv_i if cfg.rnd else 0.0)
             # -------------------------------------------------------------- update
+            t_upd = time.perf_counter()
             stats = self._update(obs_b.reshape(batch, -1), act_b.reshape(-1), logp_b.reshape(-1), adv.reshape(-1),
                                  ret_e.reshape(-1), ret_i.reshape(-1), mask_b.reshape(batch, -1),
                                  label_b.reshape(-1), rnd_in, rnd_tgt, rng)
             self.update_idx += 1
             # -------------------------------------------------------------- logging
-            sps = (self.global_step - step0) / max(time.perf_counter() - t0, 1e-9)
+            now = time.perf_counter()
+            sps = (self.global_step - step0) / max(now - t0, 1e-9)
             row = {"update": self.update_idx, "global_step": self.global_step, "sps": round(sps, 1),
+                   "rollout_s": round(t_upd - t_roll, 3), "update_s": round(now - t_upd, 3),
                    "intrinsic_reward": float(int_r.mean()), **episodes.summary(), **stats}
             rows.append(row)
             if metrics_fh:

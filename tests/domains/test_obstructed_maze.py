@@ -1,0 +1,177 @@
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("minigrid")
+from minigrid.core.world_object import Ball, Box, Door, Key  # noqa: E402
+
+from precondrl import Enforcer, MemoryTracer, Observer, Verifier  # noqa: E402
+from precondrl.domains.obstructed_maze import ENV_ID, make_bn, make_env  # noqa: E402
+
+
+class Recorder(gym.Wrapper):
+    """Sits under a placement and logs (obs the action was chosen on, action the env ran)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.log, self.starts = [], []
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        self.obs = obs
+        self.starts.append(len(self.log))
+        return obs, info
+
+    def step(self, a):
+        self.log.append((self.obs, int(a)))
+        out = self.env.step(a)
+        self.obs = out[0]
+        return out
+
+
+def _raw(max_steps=576):
+    return gym.make(ENV_ID, max_steps=max_steps)
+
+
+def test_bn_matches_the_paper_table():
+    bn = make_bn()
+    assert bn.navigation == (0, 1, 2) and len(bn.structural) == 5 and bn.n_predicates == 9
+    assert {sa.name for sa in bn.structural} == {"toggle_box", "pickup_key", "toggle_door", "drop_key", "pickup_ball"}
+    assert bn.inert == (6,) and bn.noop_action == 6
+
+
+def test_predicates_agree_with_the_real_env_state():
+    bn = make_bn()
+    env = Observer(_raw(), bn)
+    rng = np.random.default_rng(0)
+    seen = set()
+    for ep in range(6):
+        env.reset(seed=ep)
+        for _ in range(300):
+            u = env.unwrapped
+            front, carried = u.grid.get(*u.front_pos), u.carrying
+            v = env.evaluation.values()
+            assert v["front_is_box"] == isinstance(front, Box)
+            assert v["front_is_key"] == isinstance(front, Key)
+            assert v["front_is_locked_door"] == (isinstance(front, Door) and front.is_locked)
+            assert v["front_is_open_door"] == (isinstance(front, Door) and front.is_open)
+            assert v["front_is_ball"] == (isinstance(front, Ball) and front.color == "blue")
+            assert v["carrying_key"] == isinstance(carried, Key)
+            assert v["hands_empty"] == (carried is None)
+            if v["front_droppable"]:
+                assert front is None
+            seen |= {k for k, x in v.items() if x}
+            _, _, te, tr, _ = env.step(int(rng.integers(7)))
+            if te or tr:
+                break
+    assert {"front_is_box", "front_is_key", "carrying_key", "front_droppable"} <= seen
+
+
+def _effect(name, before, after, reward):
+    bf, af = before.grid.get(*before.front_pos), after.grid.get(*after.front_pos)
+    if name == "toggle_box":
+        return isinstance(bf, Box) and isinstance(af, Key)
+    if name == "pickup_key":
+        return isinstance(after.carrying, Key) and before.carrying is None
+    if name == "toggle_door":
+        return isinstance(af, Door) and af.is_open and not bf.is_open
+    if name == "drop_key":
+        return after.carrying is None and isinstance(af, Key)
+    if name == "pickup_ball":
+        return reward > 0
+    raise AssertionError(name)
+
+
+def test_rules_are_sound_against_the_real_env():
+    """rule true => the action has its modelled effect; rule false => a no-op or out of the task order.
+
+    The one deliberate exception: ``drop_key`` refuses cells next to walls and doors
+    (``front_droppable``), where a dropped key could block the only passage.
+    """
+    bn = make_bn()
+    env = Enforcer(_raw(), bn)  # random navigation + SE, so that every stage is visited often
+    rng = np.random.default_rng(1)
+    legal_checked = dict.fromkeys((sa.name for sa in bn.structural), 0)
+    steps = 0
+    for ep in range(40):
+        env.reset(seed=100 + ep)
+        done = False
+        while not done and steps < 5000:
+            ev = env.evaluation
+            u = env.unwrapped
+            for i, sa in enumerate(bn.structural):
+                if not ev.legal[i] and steps % 4:  # illegal cases: every 4th step keeps the test fast
+                    continue
+                clone = copy.deepcopy(u)
+                _, r, _, _, _ = clone.step(sa.action)
+                ok = _effect(sa.name, u, clone, r)
+                if ev.legal[i]:
+                    assert ok, f"{sa.name} legal but had no effect (seed {100 + ep})"
+                    legal_checked[sa.name] += 1
+                elif ok:  # allowed only out of stage order, or a drop refused by the no-blocking margin
+                    margin = sa.name == "drop_key" and not ev.values()["front_droppable"]
+                    assert margin or bn.subgoal_names[ev.active_subgoal] != sa.serves, f"{sa.name}: missed firing"
+            _, _, te, tr, _ = env.step(int(rng.integers(3)))
+            done, steps = te or tr, steps + 1
+    assert min(legal_checked.values()) > 0, legal_checked
+
+
+def _stages(env, n_actions, episodes=60):
+    rng = np.random.default_rng(0)
+    total = 0
+    for ep in range(episodes):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            _, _, te, tr, _ = env.step(int(rng.integers(n_actions)))
+            done = te or tr
+        total += int(env.get_wrapper_attr("evaluation").subgoals.sum())
+    return total / episodes
+
+
+def test_se_random_policy_completes_more_stages_than_raw_random():
+    se = _stages(Enforcer(_raw(), make_bn()), 3)
+    raw = _stages(Observer(_raw(), make_bn()), 7)
+    assert se > raw + 1.5, (se, raw)
+
+
+@pytest.mark.parametrize("placement", ["sv", "se"])
+def test_no_illegal_structural_action_on_real_rollouts(placement):
+    bn = make_bn()
+    rec = Recorder(_raw())
+    tr = MemoryTracer()
+    env = Verifier(rec, bn, tracer=tr) if placement == "sv" else Enforcer(rec, bn, tracer=tr)
+    rng = np.random.default_rng(2)
+    for ep in range(15):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            _, _, te, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+            done = te or trunc
+    tracker = bn.new_tracker()
+    starts = set(rec.starts)
+    structural = 0
+    for t, (obs, a) in enumerate(rec.log):
+        if t in starts:
+            tracker.reset()
+        ev = bn.evaluate(obs, tracker=tracker)
+        if a in bn.structural_ids:
+            structural += 1
+            assert ev.action_mask[a]
+    assert structural > 0 and tr.counts()["illegal"] == 0
+    if placement == "sv":
+        assert tr.counts()["blocked"] > 0
+
+
+def test_max_steps_is_config_and_flat_observation():
+    env = make_env("se")
+    assert env.unwrapped.max_steps == 576
+    assert make_env("raw", max_steps=288).unwrapped.max_steps == 288
+    obs, _ = env.reset(seed=0)
+    bn = make_bn()
+    assert obs.shape == (7 * 7 * 20 + 4 + bn.n_subgoals + 1,) and obs.dtype == np.float32
+    assert obs[:980].reshape(49, 20)[:, :11].sum(1).tolist() == [1.0] * 49  # one type per cell
+    assert obs[-(bn.n_subgoals + 1):].sum() == 1.0  # g* one-hot
+    assert make_env("sl").observation_space.shape == (984 + bn.feature_dim + bn.n_subgoals + 1,)
