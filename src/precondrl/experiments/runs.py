@@ -122,15 +122,43 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
                                             "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": resume})
     meta_path.write_text(json.dumps(meta, indent=2))
     agent = _build_agent(config)
+    session = meta["sessions"][-1]
+    session["raw_env_steps_per_s_before"] = raw_env_rate(env_id)
     t0 = time.perf_counter()
     if config["placement"] == "maskable_ppo":
-        agent.learn(int(config["steps"]), run, resume=resume, progress=progress)
+        rows = agent.learn(int(config["steps"]), run, resume=resume, progress=progress)
     else:
-        agent.learn(run, resume=resume, progress=progress)
-    meta["sessions"][-1]["wall_s"] = round(time.perf_counter() - t0, 1)
+        rows = agent.learn(run, resume=resume, progress=progress)
+    wall = time.perf_counter() - t0
+    session["raw_env_steps_per_s_after"] = raw_env_rate(env_id)
+    trained = (rows[-1]["global_step"] - (rows[0]["global_step"] - _rows_step(rows))) if rows else 0
+    session.update(wall_s=round(wall, 1), env_steps=trained, train_steps_per_s=round(trained / max(wall, 1e-9), 1))
+    raw = 0.5 * (session["raw_env_steps_per_s_before"] + session["raw_env_steps_per_s_after"])
+    session["train_to_raw_ratio"] = round(session["train_steps_per_s"] / raw, 3)
     meta["finished"] = True
     meta_path.write_text(json.dumps(meta, indent=2))
     return run
+
+
+def _rows_step(rows: list[dict[str, Any]]) -> int:
+    """Env steps of one update (the first row's global_step counts it)."""
+    return rows[1]["global_step"] - rows[0]["global_step"] if len(rows) > 1 else rows[0]["global_step"]
+
+
+def raw_env_rate(env_id: str, steps: int = 3000, seed: int = 0) -> float:
+    """Steps/s of the plain env under random actions (measured beside training, same process)."""
+    env = get_domain(env_id).make_env("raw")
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(int(env.action_space.n), size=steps)
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(int(a))
+        if term or trunc:
+            env.reset()
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return round(rate, 1)
 
 
 def load_agent(run_dir: str | Path, eval_placement: str | None = None) -> tuple[Any, dict[str, Any]]:
