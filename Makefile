@@ -1,0 +1,33 @@
+# Two commands on a fresh machine: `make demo` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: venv demo test lint typecheck bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# the CPU build of torch lies on this disk; plain `torch` would pull a multi-GB CUDA build
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e ".[train,plot,dev]"
+
+venv: $(BIN)/python
+
+demo: venv
+	$(BIN)/precondrl demo --steps 150000 --episodes 100
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+lint: venv
+	$(BIN)/ruff check src tests
+
+typecheck: venv
+	$(BIN)/mypy
+
+bench: venv
+	$(BIN)/precondrl bench overhead minigrid-om-1dlh
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .mypy_cache

@@ -1,0 +1,98 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from precondrl import CheckpointError, EmptyMaskError, Enforcer, MemoryTracer, Observer, PreconditionFeatures
+from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig, SLSpec, masked_logits
+from toys import PICKUP, TOGGLE, KeyDoorLine, key_door_bn
+
+TINY = dict(n_envs=4, n_steps=64, epochs=4, minibatches=2, hidden=32, rnd_hidden=32, rnd_out=16, lr=1e-3,
+            anneal_lr=False)
+
+
+def se_env():
+    return Enforcer(KeyDoorLine(max_steps=30), key_door_bn())
+
+
+def test_masked_logits_and_empty_mask():
+    logits = torch.zeros(2, 3)
+    out = masked_logits(logits, torch.tensor([[True, False, True], [False, False, True]]))
+    assert torch.softmax(out, -1)[1].tolist() == pytest.approx([0.0, 0.0, 1.0])
+    with pytest.raises(EmptyMaskError, match="row 1"):
+        masked_logits(logits, torch.tensor([[True, False, False], [False, False, False]]))
+
+
+def test_tiny_se_training_learns():
+    agent = PPORND(se_env, PPORNDConfig(total_steps=12_800, seed=0, **TINY))
+    rows = agent.learn()
+    first = np.mean([r["success_recent"] for r in rows[:3]])
+    last = rows[-1]["success_recent"]
+    assert last >= 0.9 and last > first + 0.2, (first, last)
+    assert rows[-1]["per_episode_autofired"] >= 1.9  # pickup and toggle fired by the BN
+    assert rows[-1]["per_episode_illegal"] == 0
+
+
+def test_masks_are_stored_and_reapplied():
+    tracer = MemoryTracer()
+    agent = PPORND(lambda: Observer(KeyDoorLine(max_steps=30), key_door_bn(), tracer=tracer),
+                   PPORNDConfig(total_steps=2048, seed=1, masked=True, **TINY))
+    rows = agent.learn()
+    assert rows and all(np.isfinite(r["pg_loss"]) for r in rows)
+    counts = tracer.counts()
+    assert counts["illegal"] == 0 and counts["fired"] > 0  # masked sampling never picks an illegal action
+    # the update re-applied the stored masks: masked-out actions keep (numerically) zero probability
+    obs = np.array([[0.0, 0.0, 0.0]], np.float32)  # at 0: pickup and toggle illegal
+    logits = agent.net(torch.as_tensor(obs))[0]
+    mask = torch.as_tensor(key_door_bn().evaluate(obs[0]).action_mask[None].copy())
+    probs = torch.softmax(masked_logits(logits, mask), -1)[0]
+    assert probs[PICKUP] < 1e-6 and probs[TOGGLE] < 1e-6
+
+
+def _sl_env():
+    return gym.wrappers.FlattenObservation(PreconditionFeatures(Observer(KeyDoorLine(max_steps=30), key_door_bn())))
+
+
+def test_sl_head_learns_the_bn_labels():
+    bn = key_door_bn()
+    sl = SLSpec(bn, tail=bn.feature_dim + bn.n_subgoals + 1)
+    agent = PPORND(_sl_env, PPORNDConfig(total_steps=8192, seed=0, sl_lambda=1.0, **TINY), sl=sl)
+    rows = agent.learn()
+    assert rows[-1]["sl_loss"] < 0.3 * rows[0]["sl_loss"]
+    assert rows[-1]["per_episode_illegal"] < rows[0]["per_episode_illegal"] + 1e-9
+    # the learnt head reproduces the rule: at the key with empty hands -> pickup_key (label 1)
+    env = _sl_env()
+    obs, _ = env.reset(seed=0)
+    for _ in range(2):
+        obs, *_ = env.step(1)
+    acts = agent.act(obs[None], deterministic=True)
+    assert acts.tolist() == [PICKUP]
+
+
+def test_sl_needs_the_full_action_space():
+    bn = key_door_bn()
+    with pytest.raises(ValueError, match="Observer"):
+        PPORND(se_env, PPORNDConfig(**TINY), sl=SLSpec(bn, tail=3))
+
+
+def test_checkpoint_resume_and_errors(tmp_path):
+    run = tmp_path / "run"
+    a = PPORND(se_env, PPORNDConfig(total_steps=512, seed=0, checkpoint_every=1, **TINY))
+    a.learn(run)
+    assert (run / "checkpoint.pt").exists() and a.global_step == 512
+    b = PPORND(se_env, PPORNDConfig(total_steps=1024, seed=0, checkpoint_every=1, **TINY))
+    rows = b.learn(run, resume=True)
+    assert b.global_step == 1024 and rows[0]["global_step"] == 768
+    for k, v in a.net.state_dict().items():  # b started from a's weights, then trained on
+        assert v.shape == b.net.state_dict()[k].shape
+    with pytest.raises(CheckpointError, match="does not exist"):
+        PPORND(se_env, PPORNDConfig(**TINY)).learn(tmp_path / "nothing", resume=True)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        PPORND(se_env, PPORNDConfig(**TINY)).learn(tmp_path / "bad", resume=True)
+
+
+def test_needs_flat_box_observations():
+    with pytest.raises(ValueError, match="FlatObservation"):
+        PPORND(lambda: PreconditionFeatures(Enforcer(KeyDoorLine(), key_door_bn())), PPORNDConfig(**TINY))

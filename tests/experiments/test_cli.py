@@ -1,0 +1,91 @@
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("minigrid")
+
+from precondrl.cli import main  # noqa: E402
+from precondrl.experiments.bench import overhead  # noqa: E402
+from precondrl.experiments.runs import run_episodes  # noqa: E402
+from precondrl.experiments.tables import collect_rows  # noqa: E402
+from toys import KeyDoorLine  # noqa: E402
+
+ENV = "minigrid-om-1dlh"
+TINY = ["--set", "n_envs=4", "n_steps=128", "epochs=1", "minibatches=2", "hidden=16", "rnd_hidden=16"]
+
+
+def test_unknown_env_id_is_a_clear_error(capsys):
+    assert main(["table", "atari-pong"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown ENV 'atari-pong'" in err and "minigrid-om-1dlh" in err
+    assert main(["bn", "fetch-pick-place"]) == 2
+    assert "planned" in capsys.readouterr().err
+
+
+def test_bn_command_draws(tmp_path, capsys):
+    assert main(["bn", ENV, "--png", str(tmp_path / "bn.png"), "--dot", str(tmp_path / "bn.dot")]) == 0
+    assert (tmp_path / "bn.png").stat().st_size > 1000
+    assert "toggle_door" in (tmp_path / "bn.dot").read_text()
+
+
+def test_train_eval_table_end_to_end(tmp_path, capsys):
+    results = tmp_path / "results" / ENV
+    for placement in ("se", "baseline"):
+        out = results / f"{placement}-s0"
+        assert main(["train", ENV, "--placement", placement, "--steps", "512", "--seed", "0", "--out", str(out),
+                     "--no-progress", *TINY]) == 0
+        assert main(["eval", str(out), "--episodes", "4"]) == 0
+    assert main(["eval", str(results / "baseline-s0"), "--episodes", "4", "--placement", "sv"]) == 0
+    run = results / "se-s0"
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["finished"] and meta["sessions"][0]["train_to_raw_ratio"] > 0
+    assert {"git_commit", "versions"} <= set(meta["sessions"][0])
+    ev = json.loads((run / "eval_se.json").read_text())
+    assert ev["episodes"] == 4 and ev["max_steps"] == 576 and ev["trace_counts"]["illegal"] == 0
+    assert (run / "trace_se.jsonl").exists() and (run / "tb").exists()
+    capsys.readouterr()
+    assert main(["table", ENV, "--json", "--results", str(tmp_path / "results")]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert {r["method"] for r in rows} == {"baseline", "sv", "se"}
+    for r in rows:
+        assert {"method", "env_steps", "success_mean", "success_std", "norm_return", "n_seeds"} <= set(r)
+        assert 0.0 <= r["success_mean"] <= 1.0 and r["n_seeds"] == 1
+    assert main(["table", ENV, "--results", str(tmp_path / "results")]) == 0
+    assert "98.2" in capsys.readouterr().out  # the paper's SE row is printed beside ours
+    # an existing run is not overwritten; SV cannot be evaluated on an SE run
+    assert main(["train", ENV, "--placement", "se", "--steps", "512", "--out", str(run), "--no-progress"]) == 2
+    assert main(["eval", str(run), "--placement", "sv", "--episodes", "2"]) == 2
+
+
+def test_resume_errors(tmp_path, capsys):
+    assert main(["train", ENV, "--placement", "se", "--out", str(tmp_path / "none"), "--resume", "--no-progress"]) == 2
+    assert "no config.json" in capsys.readouterr().err
+    out = tmp_path / "r"
+    assert main(["train", ENV, "--placement", "se", "--steps", "512", "--out", str(out), "--no-progress", *TINY]) == 0
+    (out / "checkpoint.pt").write_bytes(b"garbage")
+    assert main(["train", ENV, "--placement", "se", "--steps", "1024", "--out", str(out), "--resume",
+                 "--no-progress"]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "nowhere")]) == 2
+
+
+def test_bad_set_override(capsys):
+    assert main(["train", ENV, "--set", "oops", "--no-progress"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_run_episodes_runs_exactly_n_seeded_episodes():
+    rng = np.random.default_rng(0)
+    res = run_episodes(lambda: KeyDoorLine(max_steps=10), lambda o, m: rng.integers(2, size=len(o)), 7, 0,
+                       n_envs=3, t_max=10)
+    assert res["episodes"] == 7 and len(res["success"]) == 7 and all(1 <= x <= 10 for x in res["lengths"])
+
+
+def test_overhead_bench_reports_a_ratio():
+    res = overhead(ENV, steps=300, repeats=2)
+    assert res["raw_steps_per_s"] > 0 and res["se_steps_per_s"] > 0 and 0.2 < res["ratio_median"] < 5
+
+
+def test_table_with_no_results_is_empty(tmp_path):
+    assert collect_rows(ENV, tmp_path) == []
