@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from precondrl import Predicate, PreconditionBN, State, StructuralAction, Subgoal
+from precondrl import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 
 LEFT, RIGHT, PICKUP, TOGGLE, NOOP = range(5)
 

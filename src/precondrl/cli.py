@@ -21,7 +21,7 @@ from typing import Any
 from precondrl.core.errors import PrecondError
 from precondrl.experiments.registry import DOMAINS, PLACEMENTS
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def _parse_value(text: str) -> Any:

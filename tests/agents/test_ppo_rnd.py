@@ -2,10 +2,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from toys import PICKUP, TOGGLE, KeyDoorLine, key_door_bn
 
 from precondrl import CheckpointError, EmptyMaskError, Enforcer, MemoryTracer, Observer, PreconditionFeatures
 from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig, SLSpec, masked_logits
-from toys import PICKUP, TOGGLE, KeyDoorLine, key_door_bn
 
 TINY = dict(n_envs=4, n_steps=64, epochs=4, minibatches=2, hidden=32, rnd_hidden=32, rnd_out=16, lr=1e-3,
             anneal_lr=False)

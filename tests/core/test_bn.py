@@ -2,20 +2,20 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toys import key_door_bn
 
 from precondrl import (
     BNValidationError,
     CycleError,
     InvalidActionError,
-    Predicate,
     PreconditionBN,
+    Predicate,
     RuleSyntaxError,
     State,
     StructuralAction,
     Subgoal,
     UnknownNameError,
 )
-from toys import key_door_bn
 
 
 def _bn(**kw):

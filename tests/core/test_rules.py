@@ -60,5 +60,5 @@ def test_single_compiled_batch_and_reparsed_agree(rule, rows):
     compiled = rule.compile(index)
     reparsed = parse_rule(str(rule))
     for i, row in enumerate(rows):
-        values = dict(zip(NAMES, row))
+        values = dict(zip(NAMES, row, strict=True))
         assert rule.evaluate(values) == bool(batch[i]) == compiled(row) == reparsed.evaluate(values)

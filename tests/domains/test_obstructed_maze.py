@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 pytest.importorskip("minigrid")
-from minigrid.core.world_object import Ball, Box, Door, Key  # noqa: E402
+from minigrid.core.world_object import Ball, Box, Door, Key
 
-from precondrl import Enforcer, MemoryTracer, Observer, Verifier  # noqa: E402
-from precondrl.domains.obstructed_maze import ENV_ID, make_bn, make_env  # noqa: E402
+from precondrl import Enforcer, MemoryTracer, Observer, Verifier
+from precondrl.domains.obstructed_maze import ENV_ID, make_bn, make_env
 
 
 class Recorder(gym.Wrapper):

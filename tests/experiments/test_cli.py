@@ -5,11 +5,12 @@ import pytest
 
 pytest.importorskip("minigrid")
 
-from precondrl.cli import main  # noqa: E402
-from precondrl.experiments.bench import overhead  # noqa: E402
-from precondrl.experiments.runs import run_episodes  # noqa: E402
-from precondrl.experiments.tables import collect_rows  # noqa: E402
-from toys import KeyDoorLine  # noqa: E402
+from toys import KeyDoorLine
+
+from precondrl.cli import main
+from precondrl.experiments.bench import overhead
+from precondrl.experiments.runs import run_episodes
+from precondrl.experiments.tables import collect_rows
 
 ENV = "minigrid-om-1dlh"
 TINY = ["--set", "n_envs=4", "n_steps=128", "epochs=1", "minibatches=2", "hidden=16", "rnd_hidden=16"]

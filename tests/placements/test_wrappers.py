@@ -1,8 +1,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from core.test_bn import random_bn
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, key_door_bn
 
 from precondrl import (
     ActionSpaceMismatchError,
@@ -13,15 +15,13 @@ from precondrl import (
     JsonlTracer,
     MemoryTracer,
     Observer,
+    PreconditionBN,
     PreconditionFeatures,
     Predicate,
-    PreconditionBN,
     State,
     StructuralAction,
     Verifier,
 )
-from core.test_bn import random_bn
-from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, key_door_bn
 
 
 def _replay_is_legal(bn, env):

@@ -31,15 +31,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
+from torch import nn
 
 from precondrl.core.bn import PreconditionBN
 from precondrl.core.errors import CheckpointError, EmptyMaskError
 from precondrl.core.trace import EVENT_KINDS
 from precondrl.placements.learner import SLLabeler, joint_logits, joint_to_env_action, make_p_head
 
-__all__ = ["PPORNDConfig", "SLSpec", "ActorCritic", "PPORND", "masked_logits"]
+__all__ = ["PPORND", "ActorCritic", "PPORNDConfig", "SLSpec", "masked_logits"]
 
 
 @dataclass
@@ -263,7 +263,7 @@ class PPORND:
         try:
             state = torch.load(path, weights_only=False)
             self.load_state_dict(state)
-        except Exception as e:  # noqa: BLE001 - any unreadable file is the same user-facing problem
+        except Exception as e:
             raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or from another config: {e}") from e
 
     # ------------------------------------------------------------------ training

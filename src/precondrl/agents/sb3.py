@@ -56,7 +56,7 @@ class MaskablePPOAgent:
                 raise CheckpointError(f"checkpoint {ckpt} does not exist; train first or drop --resume")
             try:
                 self.model = MaskablePPO.load(ckpt, env=self.venv)
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:
                 raise CheckpointError(f"checkpoint {ckpt} is corrupt: {e}") from e
         else:
             self.model = self._new_model(str(run / "tb") if run else None)
@@ -64,7 +64,7 @@ class MaskablePPOAgent:
         fh = (run / "metrics.jsonl").open("a") if run else None
 
         class _Log(BaseCallback):
-            def _on_rollout_end(inner) -> None:  # noqa: N805
+            def _on_rollout_end(inner) -> None:
                 eps = list(inner.model.ep_info_buffer)
                 row = {"global_step": int(inner.model.num_timesteps),
                        "success_recent": float(np.mean([e["r"] > 0 for e in eps])) if eps else float("nan"),
@@ -76,7 +76,7 @@ class MaskablePPOAgent:
                 if ckpt is not None and len(rows) % 25 == 0:
                     inner.model.save(ckpt)
 
-            def _on_step(inner) -> bool:  # noqa: N805
+            def _on_step(inner) -> bool:
                 return True
 
         remaining = max(0, total_steps - int(self.model.num_timesteps))

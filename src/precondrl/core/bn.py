@@ -35,15 +35,15 @@ from precondrl.core.errors import BNValidationError, CycleError, UnknownNameErro
 from precondrl.core.rules import Rule, parse_rule
 
 __all__ = [
-    "State",
-    "Predicate",
-    "Subgoal",
-    "StructuralAction",
-    "PreconditionBN",
-    "Evaluation",
     "BatchEvaluation",
-    "SubgoalTracker",
+    "Evaluation",
     "Explanation",
+    "PreconditionBN",
+    "Predicate",
+    "State",
+    "StructuralAction",
+    "Subgoal",
+    "SubgoalTracker",
 ]
 
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from precondrl.core.bn import PreconditionBN
 
-__all__ = ["to_dot", "render"]
+__all__ = ["render", "to_dot"]
 
 # colours of the paper's tikz styles (cAgent, cAccent, cAmber)
 _STYLE = {
@@ -51,7 +51,7 @@ def to_dot(bn: PreconditionBN) -> str:
         attrs = f'color="{line}", fillcolor="{fill}", fontcolor="{font}"'
         if weight:
             attrs += ', fontname="Helvetica-Bold"'
-        lines.append(f"  {{ rank=same; " + " ".join(f'"{n}" [{attrs}];' for n in names) + " }")
+        lines.append("  { rank=same; " + " ".join(f'"{n}" [{attrs}];' for n in names) + " }")
     for a, b, effect in _all_edges(bn):
         lines.append(f'  "{a}" -> "{b}"' + (' [style=dashed, constraint=false];' if effect else ";"))
     lines.append("}")

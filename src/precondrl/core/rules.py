@@ -29,7 +29,7 @@ import numpy as np
 
 from precondrl.core.errors import RuleSyntaxError
 
-__all__ = ["Rule", "Var", "Not", "And", "Or", "Const", "parse_rule"]
+__all__ = ["And", "Const", "Not", "Or", "Rule", "Var", "parse_rule"]
 
 Bits = Sequence[bool]
 

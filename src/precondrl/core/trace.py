@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Any, Literal, Protocol
 
-__all__ = ["TraceEvent", "Tracer", "JsonlTracer", "MemoryTracer", "EVENT_KINDS", "EpisodeCounts"]
+__all__ = ["EVENT_KINDS", "EpisodeCounts", "JsonlTracer", "MemoryTracer", "TraceEvent", "Tracer"]
 
 EventKind = Literal["fired", "autofired", "blocked", "ambiguous", "illegal"]
 #: ``fired``: the policy's own structural action ran (legal, or under SL, legal by the BN);
@@ -112,6 +112,6 @@ class JsonlTracer:
         self.close()
 
 
-def EpisodeCounts() -> dict[str, int]:  # noqa: N802 - a factory that reads like a type
+def EpisodeCounts() -> dict[str, int]:
     """A fresh per-episode counter of every event kind (all zero)."""
     return dict.fromkeys(EVENT_KINDS, 0)

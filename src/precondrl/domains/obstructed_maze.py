@@ -67,9 +67,9 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from precondrl.core.bn import Predicate, PreconditionBN, State, StructuralAction, Subgoal
+from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 
-__all__ = ["ENV_ID", "DEFAULT_MAX_STEPS", "make_bn", "make_env", "FlatObservation", "ACTION_NAMES"]
+__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "FlatObservation", "make_bn", "make_env"]
 
 ENV_ID = "MiniGrid-ObstructedMaze-1Dlh-v0"
 DEFAULT_MAX_STEPS = 576

@@ -11,7 +11,7 @@ import gymnasium as gym
 from precondrl.core.bn import PreconditionBN
 from precondrl.core.errors import UnknownEnvError
 
-__all__ = ["Domain", "get_domain", "DOMAINS", "PLACEMENTS"]
+__all__ = ["DOMAINS", "PLACEMENTS", "Domain", "get_domain"]
 
 PLACEMENTS = ("baseline", "sv", "se", "sl", "maskable_ppo")
 

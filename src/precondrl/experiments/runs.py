@@ -24,7 +24,7 @@ from precondrl.core.errors import CheckpointError, PrecondError
 from precondrl.core.trace import EVENT_KINDS, JsonlTracer
 from precondrl.experiments.registry import PLACEMENTS, get_domain
 
-__all__ = ["train", "evaluate_run", "run_episodes", "load_agent", "EVAL_SEED"]
+__all__ = ["EVAL_SEED", "evaluate_run", "load_agent", "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
 

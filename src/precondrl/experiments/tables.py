@@ -11,7 +11,7 @@ import numpy as np
 
 from precondrl.experiments.registry import get_domain
 
-__all__ = ["collect_rows", "format_table", "METHOD_LABELS"]
+__all__ = ["METHOD_LABELS", "collect_rows", "format_table"]
 
 METHOD_LABELS = {
     "baseline": "PPO + RND (baseline)",

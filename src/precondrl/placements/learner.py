@@ -21,7 +21,7 @@ from precondrl.placements.gate import Gate
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["sl_target", "make_p_head", "joint_logits", "joint_to_env_action", "SLLabeler"]
+__all__ = ["SLLabeler", "joint_logits", "joint_to_env_action", "make_p_head", "sl_target"]
 
 
 class SLLabeler:
@@ -51,7 +51,7 @@ def sl_target(bn: PreconditionBN, ev: Evaluation) -> int:
 
 def make_p_head(in_dim: int, n_structural: int, hidden: int = 64) -> torch.nn.Module:
     """A small MLP P_psi: ``in_dim -> hidden -> hidden -> 1 + n_structural`` logits."""
-    import torch.nn as nn
+    from torch import nn
 
     return nn.Sequential(
         nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, 1 + n_structural)

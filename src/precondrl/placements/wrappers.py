@@ -30,7 +30,7 @@ from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, I
 from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
 from precondrl.placements.gate import Decision, Gate
 
-__all__ = ["Observer", "Verifier", "Enforcer", "PreconditionFeatures", "INFO_KEY", "MASK_KEY"]
+__all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Observer", "PreconditionFeatures", "Verifier"]
 
 INFO_KEY = "precond"
 MASK_KEY = "action_mask"
@@ -259,7 +259,7 @@ class PreconditionFeatures(gym.ObservationWrapper[Any, Any, Any], gym.utils.Reco
         feat = gym.spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32)
         inner = env.observation_space
         self._dict = isinstance(inner, gym.spaces.Dict)
-        if self._dict:
+        if isinstance(inner, gym.spaces.Dict):
             self.observation_space = gym.spaces.Dict({**inner.spaces, "precond": feat})
         else:
             self.observation_space = gym.spaces.Dict({"obs": inner, "precond": feat})
