@@ -1,0 +1,181 @@
+"""FetchPickAndPlace-v4: spec card, precondition BN (paper Figure 1, eq. 1) and env factory.
+
+## Description
+A 7-DoF Fetch arm on a table with a cube and a goal marker (on the table or above it). Move the
+end-effector to the cube, close the gripper on it, and hold the cube at the goal. Env id
+``FetchPickAndPlace-v4`` from gymnasium-robotics 1.4.2 (needs ``mujoco<3.12``: the ``fetch`` extra).
+
+## Action space
+``Box(-1, 1, (4,))``: ``dx, dy, dz`` end-effector motion (navigation, set by pi_theta) and the
+gripper slot (index 3; -1 closes, +1 opens) - the structural action GRASP. Under SE the policy's
+space is ``Box(-1, 1, (3,))`` and the BN sets the gripper.
+
+## Observation (dict; ``observation`` is 25-dim)
+| index | content |
+|---|---|
+| 0:3 | gripper position (m) |
+| 3:6 | block position |
+| 6:9 | block position relative to the gripper |
+| 9:11 | finger joint widths (each 0 closed .. 0.05 open; about 0.024 each on the cube) |
+| 11:14 | block rotation (Euler) |
+| 14:17 | block linear velocity relative to the gripper |
+| 17:20 | block angular velocity |
+| 20:23 | gripper linear velocity |
+| 23:25 | finger velocities |
+``achieved_goal`` = block position, ``desired_goal`` = goal position. :func:`check_observation`
+raises :class:`~precondrl.core.errors.ObservationLayoutError` for any other layout.
+
+## BN (all thresholds in :class:`FetchThresholds`, metres)
+States: ``gripper_pos``, ``block_pos``, ``finger_widths`` (sum of both), ``carried`` (distance block-gripper), ``goal_pos``.
+
+Predicates:
+* ``gripper_at_block`` = ||gripper_xy - block_xy|| < tau_reach and block_z - tau_below < gripper_z < block_z + tau_above
+  (the paper writes gripper_z > block_z; at a grasp the gripper centre sits about 2 mm *below* the cube
+  centre, so the comparison gets a small tolerance, and an upper bound so that "above the cube" means
+  "between the fingers' reach");
+* ``fingers_open`` = finger widths > tau_open;
+* ``holding`` = finger widths < tau_closed and carried < tau_carry (eq. in section 3.1);
+* ``block_at_goal`` = ||block - goal|| < tau_goal (0.05, the env's own success threshold).
+
+Subgoals (ordered): ``reached`` = gripper_at_block | holding; ``grasped`` = reached & holding;
+``transported`` = grasped & block_at_goal; ``held_at_goal`` = block_at_goal.
+
+Rule (eq. 1): ``grasp`` = ``fingers_open & ~holding & reached``.
+
+Slot gate (see :mod:`precondrl.placements.compound`): close when GRASP is legal, keep closed while
+``holding``, and for up to ``window`` steps after a firing while ``reached`` (the fingers need a
+few steps to close); open otherwise.
+
+## Rewards and termination
+Sparse: 0 when the block is within 0.05 m of the goal, else -1; ``info["is_success"]``. Episodes
+are truncated after 50 steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.bn import Predicate, PreconditionBN, State, StructuralAction, Subgoal
+from precondrl.core.errors import ObservationLayoutError
+from precondrl.placements.compound import SlotSpec
+
+__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "check_observation", "GRIPPER"]
+
+ENV_ID = "FetchPickAndPlace-v4"
+GRIPPER = 3
+OBS_DIM = 25
+
+
+@dataclass(frozen=True)
+class FetchThresholds:
+    """Predicate thresholds (metres); defaults calibrated on the real env (see tests/domains/test_fetch.py)."""
+
+    tau_reach: float = 0.02
+    tau_below: float = 0.015
+    tau_above: float = 0.01
+    tau_open: float = 0.08
+    tau_closed: float = 0.06
+    tau_carry: float = 0.02
+    tau_goal: float = 0.05
+    window: int = 6
+
+
+def _o(obs: Any) -> np.ndarray:
+    return obs["observation"]
+
+
+def check_observation(obs: Any) -> None:
+    """Raise :class:`ObservationLayoutError` unless ``obs`` is a Fetch goal dict with a 25-dim observation."""
+    if not isinstance(obs, dict) or not {"observation", "desired_goal", "achieved_goal"} <= set(obs):
+        keys = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
+        raise ObservationLayoutError(
+            f"Fetch BN expects a dict with observation/achieved_goal/desired_goal, got {keys}; "
+            "wrap the raw FetchPickAndPlace-v4 env, not a flattened one")
+    shape = np.shape(obs["observation"])
+    if shape[-1:] != (OBS_DIM,) or np.shape(obs["desired_goal"])[-1:] != (3,):
+        raise ObservationLayoutError(
+            f"Fetch BN expects observation[..., 25] and desired_goal[..., 3], got {shape} and "
+            f"{np.shape(obs['desired_goal'])}; see the index layout in precondrl.domains.fetch")
+
+
+def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
+    """The Fetch precondition BN of Figure 1 (4 predicates, 4 subgoals, GRASP)."""
+    th = th or FetchThresholds()
+    states = [
+        State("gripper_pos", lambda o: _o(o)[..., 0:3], doc="end-effector position"),
+        State("block_pos", lambda o: _o(o)[..., 3:6], doc="cube position"),
+        State("finger_widths", lambda o: _o(o)[..., 9] + _o(o)[..., 10], doc="sum of both finger joints"),
+        State("carried", lambda o: np.linalg.norm(_o(o)[..., 6:9], axis=-1), doc="cube-gripper distance"),
+        State("goal_pos", lambda o: o["desired_goal"], doc="goal position"),
+    ]
+
+    def at_block(g: np.ndarray, b: np.ndarray) -> Any:
+        dz = g[..., 2] - b[..., 2]
+        return (np.linalg.norm(g[..., :2] - b[..., :2], axis=-1) < th.tau_reach) & (dz > -th.tau_below) & (dz < th.tau_above)
+
+    predicates = [
+        Predicate("gripper_at_block", ("gripper_pos", "block_pos"), at_block),
+        Predicate("fingers_open", ("finger_widths",), lambda w: w > th.tau_open),
+        Predicate("holding", ("finger_widths", "carried"), lambda w, c: (w < th.tau_closed) & (c < th.tau_carry)),
+        Predicate("block_at_goal", ("block_pos", "goal_pos"),
+                  lambda b, g: np.linalg.norm(b - g, axis=-1) < th.tau_goal),
+    ]
+    subgoals = [
+        Subgoal("reached", "gripper_at_block | holding"),
+        Subgoal("grasped", "reached & holding"),
+        Subgoal("transported", "grasped & block_at_goal"),
+        Subgoal("held_at_goal", "block_at_goal"),
+    ]
+    return PreconditionBN(
+        name="fetch-pick-place",
+        n_actions=2,
+        states=states,
+        predicates=predicates,
+        subgoals=subgoals,
+        structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped")],
+        navigation=(0,),
+        action_names=("move", "grasp"),
+    )
+
+
+def make_slot(th: FetchThresholds | None = None) -> SlotSpec:
+    """The gripper slot: -1 closes, +1 opens; kept closed while holding and inside the grasp window."""
+    th = th or FetchThresholds()
+    return SlotSpec("grasp", GRIPPER, fire_value=-1.0, idle_value=1.0, hold="holding", keep="reached",
+                    window=th.window)
+
+
+class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
+    """Validate the observation layout once, at the first reset."""
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        check_observation(obs)
+        return obs, info
+
+
+def make_env(placement: Literal["raw", "baseline", "sv", "se", "sl"] = "baseline", *, tracer: Any = None,
+             thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None, **_: Any) -> gym.Env[Any, Any]:
+    """FetchPickAndPlace-v4 wrapped for a placement (``sl`` is built by the SL learner on top of ``baseline``)."""
+    import gymnasium_robotics
+
+    from precondrl.placements.compound import CompoundEnforcer, CompoundObserver, CompoundVerifier
+
+    gym.register_envs(gymnasium_robotics)
+    kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env: gym.Env[Any, Any] = gym.make(ENV_ID, **kw)
+    if placement == "raw":
+        return env
+    env = _CheckedLayout(env)
+    bn, slot = make_bn(thresholds), make_slot(thresholds)
+    if placement == "se":
+        return CompoundEnforcer(env, bn, slot, tracer=tracer)
+    if placement == "sv":
+        return CompoundVerifier(env, bn, slot, tracer=tracer)
+    if placement in ("baseline", "sl"):
+        return CompoundObserver(env, bn, slot, tracer=tracer)
+    raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se or sl")

@@ -1,0 +1,240 @@
+"""Placements on compound actions: a continuous motion plus one structural slot (e.g. a gripper).
+
+On Fetch a step is one compound action ``(dx, dy, dz, gripper)``: pi_theta sets the motion
+(navigation), the BN decides the structural slot. The BN declares the structural action with a
+conceptual id (``GRASP`` = 1, navigation ``MOVE`` = 0); :class:`SlotSpec` says which action
+entry it drives and with which values.
+
+The slot gate (shared by SV, SE and the labels of SL), evaluated every step:
+
+1. the structural rule holds (GRASP legal)        -> fire (close), open a window of ``window`` steps;
+2. ``hold`` holds (e.g. ``holding``)              -> keep firing (keep the gripper closed);
+3. the window is open and ``keep`` holds          -> keep firing (fingers still closing on the block);
+4. otherwise                                      -> idle value (open).
+
+So the slot fires only in states where the BN's rule, hold or keep condition is grounded: the
+gripper never closes on nothing. SE replaces the slot outright (the policy's action space loses
+that dimension); SV overrides a full-width policy's slot at inference (``fired`` if the policy
+asked for it, ``autofired`` if not, ``blocked`` if it asked while nothing allows it);
+:class:`CompoundObserver` leaves the action alone and traces ``illegal`` firings (baseline, SL).
+The executed full action is in ``info["precond"]["executed_action"]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.bn import Evaluation, PreconditionBN
+from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, InvalidActionError
+from precondrl.core.rules import parse_rule
+from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
+from precondrl.placements.wrappers import INFO_KEY
+
+__all__ = ["SlotSpec", "SlotGate", "CompoundObserver", "CompoundVerifier", "CompoundEnforcer"]
+
+
+@dataclass(frozen=True)
+class SlotSpec:
+    """Which entry of a Box action the structural action drives, and how.
+
+    Attributes:
+        structural: name of the BN's structural action that fires the slot (e.g. ``"grasp"``).
+        index: position of the slot in the env's action vector.
+        fire_value / idle_value: slot value when firing / idle (Fetch: -1 closes, +1 opens).
+        hold: rule over BN names under which a firing is kept up (``"holding"``).
+        keep: rule that must hold to keep firing inside the window after a firing (``"reached"``).
+        window: steps a firing is kept up while ``keep`` holds (fingers take steps to close).
+    """
+
+    structural: str
+    index: int
+    fire_value: float = -1.0
+    idle_value: float = 1.0
+    hold: str = "false"
+    keep: str = "false"
+    window: int = 0
+
+    def fires(self, value: float) -> bool:
+        """Whether a policy's slot value asks for the structural action (closer to fire than idle)."""
+        return abs(value - self.fire_value) < abs(value - self.idle_value)
+
+
+class SlotGate:
+    """The per-step slot decision; holds the window counter (reset it on env reset)."""
+
+    def __init__(self, bn: PreconditionBN, slot: SlotSpec) -> None:
+        names = [sa.name for sa in bn.structural]
+        if slot.structural not in names:
+            raise BNValidationError(f"SlotSpec names structural action {slot.structural!r}; the BN has {names}")
+        if slot.window < 0:
+            raise BNValidationError(f"SlotSpec.window must be >= 0, got {slot.window}")
+        self.bn, self.slot = bn, slot
+        self.i = names.index(slot.structural)
+        self.hold = parse_rule(slot.hold)
+        self.keep = parse_rule(slot.keep)
+        known = set(bn.predicate_names) | set(bn.subgoal_names)
+        for r in (self.hold, self.keep):
+            unknown = r.names() - known
+            if unknown:
+                raise BNValidationError(f"SlotSpec rule {str(r)!r} names {sorted(unknown)}, unknown to the BN")
+        self.rule_text = bn.rule_text(self.i)
+        self.timer = 0
+
+    def reset(self) -> None:
+        self.timer = 0
+
+    def decide(self, ev: Evaluation) -> tuple[bool, str]:
+        """(fire?, reason) with reason in ``rule``, ``hold``, ``window``, ``idle``; advances the window."""
+        if ev.legal[self.i]:
+            self.timer = self.slot.window
+            return True, "rule"
+        values = ev.values()
+        if self.hold.evaluate(values):
+            return True, "hold"
+        if self.timer > 0 and self.keep.evaluate(values):
+            self.timer -= 1
+            return True, "window"
+        self.timer = 0
+        return False, "idle"
+
+    def grounded(self, ev: Evaluation) -> bool:
+        """Whether firing now is allowed by the rule or the hold condition (the legality the trace checks)."""
+        return bool(ev.legal[self.i]) or self.hold.evaluate(ev.values())
+
+
+class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Evaluate the BN every step on a compound-action env; trace slot firings, change nothing.
+
+    A firing is traced when it starts (the slot switches to the fire value): ``fired`` if the slot
+    gate allows firing in that state, ``illegal`` if not. ``info["precond"]["episode"]`` also
+    counts every step the slot fired (``slot_fire_steps``) and those the gate did not allow
+    (``slot_fire_ungrounded``: 0 under SV and SE by construction).
+    """
+
+    placement = "observe"
+
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
+                 tracer: Tracer | None = None) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, slot=slot, tracer=tracer)
+        gym.Wrapper.__init__(self, env)
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ActionSpaceMismatchError(
+                f"{type(self).__name__} needs a 1-D Box action space (motion + slot), got {space}; "
+                "use Observer/Verifier/Enforcer for Discrete actions")
+        if not 0 <= slot.index < space.shape[0]:
+            raise ActionSpaceMismatchError(f"slot index {slot.index} is out of range for action space {space}")
+        self.bn, self.slot, self.tracer = bn, slot, tracer
+        self.gate = SlotGate(bn, slot)
+        self._tracker = bn.new_tracker()
+        self._ev: Evaluation | None = None
+        self._step, self._episode = 0, -1
+        self._firing = False
+        self._full_dim = int(space.shape[0])
+        self.episode_counts = EpisodeCounts()
+
+    @property
+    def evaluation(self) -> Evaluation:
+        if self._ev is None:
+            raise gym.error.ResetNeeded("call reset() before reading the BN evaluation")
+        return self._ev
+
+    def _check(self, action: Any, dim: int) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != (dim,):
+            hint = " (the motion only: the BN sets the structural slot)" if dim < self._full_dim else ""
+            raise InvalidActionError(f"{type(self).__name__}: action has shape {a.shape}, expected ({dim},){hint}")
+        return a
+
+    def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        """The executed full action and the event kind at a firing's start. Observer: action unchanged."""
+        a = self._check(action, self._full_dim)
+        starts = self.slot.fires(float(a[self.slot.index])) and not self._firing
+        return a, ("fired" if allowed else "illegal") if starts else None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._tracker.reset()
+        self.gate.reset()
+        self._firing = False
+        self._step, self._episode = 0, self._episode + 1
+        self.episode_counts = {**EpisodeCounts(), "slot_fire_steps": 0, "slot_fire_ungrounded": 0}
+        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
+        info[INFO_KEY] = {"active_subgoal": self._ev.active_subgoal_name, "event": None, "placement": self.placement}
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        ev = self._ev
+        if ev is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        allowed, reason = self.gate.decide(ev)
+        executed, kind = self.to_env_action(action, allowed, reason)
+        fires = self.slot.fires(float(executed[self.slot.index]))
+        self.episode_counts["slot_fire_steps"] += int(fires)
+        self.episode_counts["slot_fire_ungrounded"] += int(fires and not allowed)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        event = self._record(action, executed, kind, allowed, ev) if kind is not None else None
+        self._firing = fires
+        self._step += 1
+        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
+        info[INFO_KEY] = {"active_subgoal": self._ev.active_subgoal_name, "event": event, "placement": self.placement,
+                          "executed_action": executed}
+        if terminated or truncated:
+            info[INFO_KEY]["episode"] = dict(self.episode_counts)
+        return obs, reward, terminated, truncated, info
+
+    def _record(self, policy_action: Any, executed: np.ndarray, kind: str, allowed: bool, ev: Evaluation) -> TraceEvent:
+        self.episode_counts[kind] += 1
+        event = TraceEvent(
+            step=self._step, episode=self._episode, placement=self.placement, kind=kind,
+            policy_action=np.asarray(policy_action, dtype=float).round(4).tolist(),
+            executed_action=executed.astype(float).round(4).tolist(), structural=(self.slot.structural,),
+            legal=None if kind == "blocked" else allowed, rules={self.slot.structural: self.gate.rule_text},
+            values=ev.values(), active_subgoal=ev.active_subgoal_name,
+            blocked=(self.slot.structural,) if kind == "blocked" else (),
+        )
+        if self.tracer is not None:
+            self.tracer.record(event)
+        return event
+
+
+class CompoundVerifier(CompoundObserver):
+    """SV on a compound action: the trained policy's slot value is overridden by the slot gate."""
+
+    placement = "sv"
+
+    def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        a = self._check(action, self._full_dim).copy()
+        asked = self.slot.fires(float(a[self.slot.index]))
+        a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
+        if allowed and not self._firing:
+            return a, "fired" if asked else "autofired"
+        if asked and not allowed:
+            return a, "blocked"
+        return a, None
+
+
+class CompoundEnforcer(CompoundObserver):
+    """SE on a compound action: the policy's action space loses the slot; the BN sets it every step."""
+
+    placement = "se"
+
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
+                 tracer: Tracer | None = None) -> None:
+        super().__init__(env, bn, slot, tracer=tracer)
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, slot=slot, tracer=tracer)
+        space = env.action_space
+        keep = [i for i in range(self._full_dim) if i != slot.index]
+        self._keep = np.array(keep)
+        self.action_space = gym.spaces.Box(space.low[keep], space.high[keep], dtype=np.float32)  # type: ignore[attr-defined]
+
+    def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        motion = self._check(action, self._full_dim - 1)
+        a = np.empty(self._full_dim, dtype=np.float32)
+        a[self._keep] = motion
+        a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
+        return a, "autofired" if allowed and not self._firing else None
