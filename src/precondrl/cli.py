@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="success and normalised return of a run on fresh seeds")
     e.add_argument("run_dir")
-    e.add_argument("--episodes", type=int, default=500)
+    e.add_argument("--episodes", type=int, default=None, help="default: 500 (MiniGrid), 100 (Fetch)")
     e.add_argument("--placement", choices=PLACEMENTS, default=None, help="e.g. sv on a baseline run")
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed (default 1000000)")
     e.add_argument("--deterministic", action="store_true", help="argmax actions instead of sampling")
@@ -105,8 +105,9 @@ def _cmd_eval(a: argparse.Namespace) -> None:
     if a.json:
         print(json.dumps({k: v for k, v in res.items() if k not in ("success", "lengths")}, indent=1))
     else:
-        print(f"{res['placement']}: success {100 * res['success_rate']:.1f} % over {res['episodes']} episodes, "
-              f"normalised return {res['norm_return']:.3f}, trace {res['trace_counts']}")
+        norm = "" if res["norm_return"] is None else f", normalised return {res['norm_return']:.3f}"
+        print(f"{res['placement']}: success {100 * res['success_rate']:.1f} % over {res['episodes']} episodes"
+              f"{norm}, trace {res['trace_counts']}")
 
 
 def _cmd_table(a: argparse.Namespace) -> None:

@@ -159,11 +159,17 @@ class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
 
 
 def make_env(placement: Literal["raw", "baseline", "sv", "se", "sl"] = "baseline", *, tracer: Any = None,
-             thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None, **_: Any) -> gym.Env[Any, Any]:
-    """FetchPickAndPlace-v4 wrapped for a placement (``sl`` is built by the SL learner on top of ``baseline``)."""
+             thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None,
+             sl_head: Any = None, sl_training: bool = True, seed: int = 0, **_: Any) -> gym.Env[Any, Any]:
+    """FetchPickAndPlace-v4 wrapped for a placement.
+
+    ``sl``: a :class:`~precondrl.placements.compound_learner.CompoundLearner`; pass ``sl_head`` (the
+    training env's ``head``) and ``sl_training=False`` for an evaluation env.
+    """
     import gymnasium_robotics
 
     from precondrl.placements.compound import CompoundEnforcer, CompoundObserver, CompoundVerifier
+    from precondrl.placements.compound_learner import CompoundLearner
 
     gym.register_envs(gymnasium_robotics)
     kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
@@ -176,6 +182,8 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "sl"] = "baseline
         return CompoundEnforcer(env, bn, slot, tracer=tracer)
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
-    if placement in ("baseline", "sl"):
+    if placement == "sl":
+        return CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
+    if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
     raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se or sl")

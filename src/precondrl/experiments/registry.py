@@ -27,6 +27,8 @@ class Domain:
         make_bn: builds the domain's precondition BN.
         t_max: horizon the normalised return divides by.
         paper: the paper's rows, ``{method: {env_steps, success_mean, success_std, norm_return}}``.
+        agent: ``"ppo_rnd"`` (own loop) or ``"sac_her"`` (SB3).
+        eval_episodes: default evaluation episodes.
     """
 
     env_id: str
@@ -35,6 +37,8 @@ class Domain:
     make_bn: Callable[[], PreconditionBN]
     t_max: int
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
+    agent: str = "ppo_rnd"
+    eval_episodes: int = 500
 
 
 def _minigrid() -> Domain:
@@ -49,8 +53,21 @@ def _minigrid() -> Domain:
     return Domain("minigrid-om-1dlh", om.ENV_ID, om.make_env, om.make_bn, om.DEFAULT_MAX_STEPS, paper)
 
 
-_FACTORIES: dict[str, Callable[[], Domain]] = {"minigrid-om-1dlh": _minigrid}
-_PLANNED = {"fetch-pick-place": "issue 3", "astoria-taxi": "issue 4"}
+def _fetch() -> Domain:
+    from precondrl.domains import fetch
+
+    # Figure 3a: all variants end near 97 %; SE/SL reach it at ~100k, the baseline at ~250k
+    paper = {
+        "baseline": {"env_steps": 250e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
+        "se": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
+        "sl": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
+    }
+    return Domain("fetch-pick-place", fetch.ENV_ID, fetch.make_env, fetch.make_bn, 50, paper, agent="sac_her",
+                  eval_episodes=100)
+
+
+_FACTORIES: dict[str, Callable[[], Domain]] = {"minigrid-om-1dlh": _minigrid, "fetch-pick-place": _fetch}
+_PLANNED = {"astoria-taxi": "issue 4"}
 DOMAINS = tuple(_FACTORIES)
 
 

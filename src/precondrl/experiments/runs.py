@@ -67,8 +67,30 @@ def _train_placement(placement: str) -> str:
     return "baseline" if placement == "sv" else placement
 
 
+def _build_sac(config: dict[str, Any]) -> Any:
+    """SAC+HER for a compound-action domain; SL's head lives in the training env and is saved beside."""
+    import torch
+
+    from precondrl.agents.sac_her import SACHERAgent, SACHERConfig
+
+    dom = get_domain(config["env_id"])
+    cfg = SACHERConfig(**{**config["agent_config"], "net_arch": tuple(config["agent_config"]["net_arch"])})
+    placement = _train_placement(config["placement"])
+    seed = int(config["seed"])
+    agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed), cfg)
+    if placement == "sl":
+        head = agent.venv.envs[0].get_wrapper_attr("head")
+        agent.eval_env_fns["main"] = lambda: dom.make_env("sl", sl_head=head, sl_training=False)
+        agent.on_save = lambda run: torch.save(head.state_dict(), run / "sl_head.pt")
+    if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
+        agent.eval_env_fns["sv"] = lambda: dom.make_env("sv")
+    return agent
+
+
 def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> Any:
     dom = get_domain(config["env_id"])
+    if dom.agent == "sac_her":
+        return _build_sac(config)
     placement = eval_placement or _train_placement(config["placement"])
     max_steps = int(config["max_steps"])
 
@@ -84,6 +106,24 @@ def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> A
     cfg = PPORNDConfig(**config["agent_config"])
     sl = _sl_spec(dom.make_bn()) if config["placement"] == "sl" else None
     return PPORND(make, cfg, sl=sl)
+
+
+def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) -> dict[str, Any]:
+    if agent == "sac_her":
+        from precondrl.agents.sac_her import SACHERConfig
+
+        cls: Any = SACHERConfig
+    else:
+        from precondrl.agents.ppo_rnd import PPORNDConfig
+
+        cls = PPORNDConfig
+    try:
+        cfg = cls(total_steps=steps, seed=seed, **overrides)
+    except TypeError as e:
+        known = ", ".join(f for f in cls.__dataclass_fields__ if f not in ("total_steps", "seed"))
+        raise PrecondError(f"bad --set override ({e}); {cls.__name__} fields are: {known}") from None
+    d = asdict(cfg)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
 def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
@@ -107,12 +147,10 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
     else:
         if cfg_path.exists():
             raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
-        from precondrl.agents.ppo_rnd import PPORNDConfig
-
-        agent_cfg = asdict(PPORNDConfig(total_steps=steps, seed=seed, **(agent_overrides or {})))
+        agent_cfg = _agent_config(dom.agent, steps, seed, agent_overrides or {})
         config = {"env_id": env_id, "placement": placement, "steps": steps, "seed": seed,
                   "max_steps": max_steps or dom.t_max, "t_max": dom.t_max,
-                  "agent": "maskable_ppo" if placement == "maskable_ppo" else "ppo_rnd",
+                  "agent": "maskable_ppo" if placement == "maskable_ppo" else dom.agent,
                   "agent_config": agent_cfg}
         run.mkdir(parents=True, exist_ok=True)
         cfg_path.write_text(json.dumps(config, indent=2))
@@ -148,12 +186,12 @@ def _rows_step(rows: list[dict[str, Any]]) -> int:
 def raw_env_rate(env_id: str, steps: int = 3000, seed: int = 0) -> float:
     """Steps/s of the plain env under random actions (measured beside training, same process)."""
     env = get_domain(env_id).make_env("raw")
-    rng = np.random.default_rng(seed)
-    actions = rng.integers(int(env.action_space.n), size=steps)
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for a in actions:
-        _, _, term, trunc, _ = env.step(int(a))
+        _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
     rate = steps / (time.perf_counter() - t0)
@@ -169,7 +207,8 @@ def load_agent(run_dir: str | Path, eval_placement: str | None = None) -> tuple[
         raise CheckpointError(f"{str(run)!r} is not a run directory (no config.json)")
     config = json.loads(cfg_path.read_text())
     agent = _build_agent(config, eval_placement)
-    agent.load(run / ("checkpoint.zip" if config["placement"] == "maskable_ppo" else "checkpoint.pt"))
+    zipped = config["placement"] == "maskable_ppo" or config.get("agent") == "sac_her"
+    agent.load(run / ("checkpoint.zip" if zipped else "checkpoint.pt"))
     return agent, config
 
 
@@ -228,8 +267,8 @@ def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.n
             "success": succ.astype(int).tolist(), "lengths": lens.tolist()}
 
 
-def evaluate_run(run_dir: str | Path, episodes: int = 500, seed: int = EVAL_SEED, placement: str | None = None,
-                 deterministic: bool = False) -> dict[str, Any]:
+def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = EVAL_SEED,
+                 placement: str | None = None, deterministic: bool = False) -> dict[str, Any]:
     """Evaluate a run on fresh seeds; ``placement="sv"`` on a baseline run applies the verifier.
 
     Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory.
@@ -250,9 +289,43 @@ def evaluate_run(run_dir: str | Path, episodes: int = 500, seed: int = EVAL_SEED
     env_placement = "sv" if placement == "sv" else trained
     agent, _ = load_agent(run, env_placement)
     dom = get_domain(config["env_id"])
+    episodes = episodes or dom.eval_episodes
     trace_path = run / f"trace_{placement}.jsonl"
     trace_path.unlink(missing_ok=True)
     tracer = JsonlTracer(trace_path)
+    t0 = time.perf_counter()
+    if dom.agent == "sac_her":
+        res = _evaluate_compound(run, agent, dom, env_placement, episodes, seed, tracer, deterministic)
+    else:
+        res = _evaluate_discrete(agent, config, dom, env_placement, episodes, seed, tracer, deterministic)
+    tracer.close()
+    res.update({"placement": placement, "run_placement": config["placement"], "env_id": config["env_id"],
+                "seed": config["seed"], "env_steps": _trained_steps(run, config), "eval_seed": seed,
+                "max_steps": config["max_steps"], "t_max": dom.t_max, "deterministic": deterministic,
+                "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
+    (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
+    return res
+
+
+def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes: int, seed: int, tracer: Any,
+                       deterministic: bool) -> dict[str, Any]:
+    from precondrl.agents.sac_her import evaluate_success
+
+    kw: dict[str, Any] = {}
+    if placement == "sl":
+        import torch
+
+        head = agent.venv.envs[0].get_wrapper_attr("head")
+        head.load_state_dict(torch.load(run / "sl_head.pt"))
+        kw = {"sl_head": head, "sl_training": False}
+    # SAC is evaluated with its deterministic (mean) action, as is standard for Fetch
+    res = evaluate_success(agent.model, lambda: dom.make_env(placement, tracer=tracer, **kw), episodes, seed)
+    res["norm_return"] = None  # Fetch reports success itself
+    return res
+
+
+def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: str, episodes: int, seed: int,
+                       tracer: Any, deterministic: bool) -> dict[str, Any]:
     import torch
 
     gen = torch.Generator().manual_seed(seed)
@@ -262,17 +335,9 @@ def evaluate_run(run_dir: str | Path, episodes: int = 500, seed: int = EVAL_SEED
             return agent.act(obs, masks, deterministic=deterministic)
         return agent.act(obs, masks, deterministic=deterministic, rng=gen)
 
-    t0 = time.perf_counter()
-    res = run_episodes(lambda: dom.make_env(env_placement, max_steps=int(config["max_steps"]), tracer=tracer),
-                       policy, episodes, seed, t_max=dom.t_max,
-                       use_masks=config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked")))
-    tracer.close()
-    res.update({"placement": placement, "run_placement": config["placement"], "env_id": config["env_id"],
-                "seed": config["seed"], "env_steps": _trained_steps(run, config), "eval_seed": seed,
-                "max_steps": config["max_steps"], "t_max": dom.t_max, "deterministic": deterministic,
-                "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
-    (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
-    return res
+    return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer),
+                        policy, episodes, seed, t_max=dom.t_max,
+                        use_masks=config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked")))
 
 
 def _trained_steps(run: Path, config: dict[str, Any]) -> int:

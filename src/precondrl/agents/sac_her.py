@@ -1,0 +1,217 @@
+"""SAC + HER from stable-baselines3 for goal-conditioned compound-action envs (Fetch).
+
+Every variant (baseline, SV, SE, SL) shares :class:`SACHERConfig`; the rows differ only in where
+the BN enters (the env wrapper). Two small hooks, no copied methods:
+
+* :class:`ExecutedActionSAC` overrides SB3's ``_store_transition`` so the replay buffer holds the
+  action the env executed (``info["precond"]["executed_action"]``) whenever it has the policy's
+  own shape: a wrapper that overrides a dimension the policy chose (a mask on a 4-D policy's
+  gripper) must not leave the sampled value in the buffer. When the policy's action is narrower
+  than the env's (SE, SL: 3-D motion), the buffer keeps the policy's own action and the slot is
+  part of the env's dynamics.
+* :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
+  episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from precondrl.core.errors import CheckpointError
+
+__all__ = ["SACHERConfig", "ExecutedActionSAC", "SACHERAgent", "evaluate_success"]
+
+
+@dataclass
+class SACHERConfig:
+    """Shared SAC+HER hyper-parameters (documented beside the results)."""
+
+    total_steps: int = 300_000
+    net_arch: tuple[int, ...] = (256, 256)
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    gamma: float = 0.95
+    tau: float = 0.05
+    buffer_size: int = 1_000_000
+    learning_starts: int = 1_000
+    train_freq: int = 1
+    gradient_steps: int = 1
+    n_sampled_goal: int = 4
+    ent_coef: str = "auto"
+    n_envs: int = 1
+    eval_every: int = 10_000
+    eval_episodes: int = 100
+    torch_threads: int = 1
+    checkpoint_every: int = 20_000
+    seed: int = 0
+
+
+class ExecutedActionSAC(SAC):
+    """SAC whose replay buffer stores the executed action when a wrapper changed the policy's own dims."""
+
+    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
+                          dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        executed = [info.get("precond", {}).get("executed_action") for info in infos]
+        if all(e is not None for e in executed):
+            ex = np.stack([np.asarray(e, dtype=np.float32) for e in executed])
+            if ex.shape == buffer_action.shape:
+                buffer_action = self.policy.scale_action(ex)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+
+def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
+                     deterministic: bool = True) -> dict[str, Any]:
+    """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts."""
+    env = make_env()
+    successes: list[float] = []
+    counts: dict[str, int] = {}
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=deterministic)
+            obs, _, term, trunc, info = env.step(action)
+            done = term or trunc
+        successes.append(float(info.get("is_success", 0.0)))
+        for key, v in info.get("precond", {}).get("episode", {}).items():
+            counts[key] = counts.get(key, 0) + int(v)
+    env.close()
+    return {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts}
+
+
+class _EvalCallback(BaseCallback):
+    def __init__(self, agent: SACHERAgent, fh: Any, rows: list[dict[str, Any]]) -> None:
+        super().__init__()
+        self.agent, self.fh, self.rows = agent, fh, rows
+        self.t0 = time.perf_counter()
+        self.step0 = 0
+        self.next_eval = 0
+        self.next_ckpt = 0
+
+    def _on_training_start(self) -> None:
+        cfg = self.agent.cfg
+        n = self.model.num_timesteps
+        self.step0 = n
+        self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every
+        self.next_ckpt = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+
+    def _on_step(self) -> bool:
+        cfg = self.agent.cfg
+        n = self.model.num_timesteps
+        if n >= self.next_eval:
+            self.next_eval += cfg.eval_every
+            t = time.perf_counter()
+            sps = (n - self.step0) / max(t - self.t0, 1e-9)
+            row: dict[str, Any] = {"global_step": n, "sps": round(sps, 1)}
+            for name, fn in self.agent.eval_env_fns.items():  # same fresh seeds for every placement
+                ev = evaluate_success(self.model, fn, cfg.eval_episodes, seed=2_000_000 + n)
+                key = "success_eval" if name == "main" else f"success_eval_{name}"
+                row[key] = ev["success_rate"]
+                row["trace_counts" if name == "main" else f"trace_counts_{name}"] = ev["trace_counts"]
+            row["eval_s"] = round(time.perf_counter() - t, 1)
+            self.rows.append(row)
+            if self.fh:
+                self.fh.write(json.dumps(row) + "\n")
+                self.fh.flush()
+            self.t0 += time.perf_counter() - t  # evaluation time is not training time
+        if self.agent.run is not None and n >= self.next_ckpt:
+            self.next_ckpt += cfg.checkpoint_every
+            self.agent.save_checkpoint()
+        return True
+
+
+class SACHERAgent:
+    """SAC+HER (``future`` goals) on ``make_env()``.
+
+    ``eval_env_fns`` maps names to evaluation-env factories; ``"main"`` (default: ``make_env``) gives
+    the curve's ``success_eval``, any other name ``success_eval_<name>`` (e.g. ``sv`` on a baseline).
+    """
+
+    def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: SACHERConfig,
+                 eval_env_fns: dict[str, Callable[[], gym.Env[Any, Any]]] | None = None) -> None:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        self.cfg = config
+        self.make_env = make_env
+        self.eval_env_fns = {"main": make_env, **(eval_env_fns or {})}
+        self.venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
+        self.venv.seed(config.seed * 10_000)
+        self.run: Path | None = None
+        self.model: Any = None
+        self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
+
+    def _new_model(self) -> Any:
+        import torch
+        from stable_baselines3 import HerReplayBuffer
+
+        cfg = self.cfg
+        torch.set_num_threads(cfg.torch_threads)
+        return ExecutedActionSAC(
+            "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
+            replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
+            learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
+            batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
+            gradient_steps=cfg.gradient_steps, ent_coef=cfg.ent_coef, seed=cfg.seed, verbose=0,
+            policy_kwargs={"net_arch": list(cfg.net_arch)},
+            tensorboard_log=str(self.run / "tb") if self.run else None,
+        )
+
+    def save_checkpoint(self) -> None:
+        assert self.run is not None
+        self.model.save(self.run / "checkpoint.zip")
+        self.model.save_replay_buffer(self.run / "replay_buffer.pkl")
+        if self.on_save is not None:
+            self.on_save(self.run)
+
+    def load(self, path: str | Path) -> None:
+        path = Path(path)
+        if not path.exists():
+            raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
+        try:
+            self.model = ExecutedActionSAC.load(path, env=self.venv)
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
+
+    def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
+              progress: bool = False) -> list[dict[str, Any]]:
+        self.run = Path(run_dir) if run_dir is not None else None
+        if self.run is not None:
+            self.run.mkdir(parents=True, exist_ok=True)
+        if resume:
+            if self.run is None:
+                raise CheckpointError("resume needs a run directory")
+            self.load(self.run / "checkpoint.zip")
+            buf = self.run / "replay_buffer.pkl"
+            if buf.exists():
+                self.model.load_replay_buffer(buf)
+        else:
+            self.model = self._new_model()
+        rows: list[dict[str, Any]] = []
+        fh = (self.run / "metrics.jsonl").open("a") if self.run else None
+        remaining = max(0, self.cfg.total_steps - int(self.model.num_timesteps))
+        self.model.learn(remaining, callback=_EvalCallback(self, fh, rows), reset_num_timesteps=not resume,
+                         progress_bar=progress)
+        if self.run is not None:
+            self.save_checkpoint()
+        if fh:
+            fh.close()
+        return rows
+
+    def act(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=deterministic)
+        return np.asarray(action)
+
+    def config_dict(self) -> dict[str, Any]:
+        d = asdict(self.cfg)
+        d["net_arch"] = list(self.cfg.net_arch)
+        return d

@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium_robotics")
+
+from precondrl.agents.sac_her import SACHERAgent, SACHERConfig  # noqa: E402
+from precondrl.domains.fetch import make_env  # noqa: E402
+
+TINY = dict(total_steps=300, learning_starts=100, batch_size=32, net_arch=(32, 32), buffer_size=2000,
+            eval_every=200, eval_episodes=2, checkpoint_every=10**9)
+
+
+def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path):
+    agent = SACHERAgent(lambda: make_env("se"), SACHERConfig(**TINY), {"sv_probe": lambda: make_env("se")})
+    rows = agent.learn(tmp_path / "run")
+    assert agent.model.action_space.shape == (3,)  # the policy only moves; the BN sets the gripper
+    assert rows and 0.0 <= rows[0]["success_eval"] <= 1.0 and "success_eval_sv_probe" in rows[0]
+    assert rows[0]["trace_counts"]["slot_fire_ungrounded"] == 0
+    buf = agent.model.replay_buffer
+    assert buf.actions.shape[-1] == 3  # the buffer holds the policy's own 3-D actions
+    assert (tmp_path / "run" / "checkpoint.zip").exists()
+    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 400}))
+    resumed.learn(tmp_path / "run", resume=True)
+    assert resumed.model.num_timesteps == 400
+
+
+def test_replay_buffer_stores_the_executed_gripper_value():
+    # a 4-D policy whose gripper the verifier overrides during training: the buffer must hold what ran
+    agent = SACHERAgent(lambda: make_env("sv"), SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9}))
+    agent.learn()
+    buf = agent.model.replay_buffer
+    n = buf.pos if not buf.full else buf.buffer_size
+    grip = buf.actions[:n, 0, 3]
+    assert n >= 150 and set(np.round(grip, 3)) <= {-1.0, 1.0}  # only the gate's values, never a sampled one

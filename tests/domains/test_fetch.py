@@ -1,0 +1,112 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("gymnasium_robotics")
+
+from precondrl import ActionSpaceMismatchError, InvalidActionError, MemoryTracer  # noqa: E402
+from precondrl.core.errors import ObservationLayoutError  # noqa: E402
+from precondrl.domains.fetch import FetchThresholds, check_observation, make_bn, make_env, make_slot  # noqa: E402
+from precondrl.placements.compound import CompoundEnforcer, CompoundVerifier, SlotGate  # noqa: E402
+
+
+def _obs(grip=(1.3, 0.75, 0.43), block=(1.3, 0.75, 0.425), widths=(0.05, 0.05), goal=(1.4, 0.8, 0.6)):
+    o = np.zeros(25)
+    o[0:3], o[3:6], o[6:9], o[9:11] = grip, block, np.subtract(block, grip), widths
+    return {"observation": o, "achieved_goal": np.array(block), "desired_goal": np.array(goal)}
+
+
+def test_predicates_on_hand_built_observations():
+    bn = make_bn()
+    v = bn.evaluate(_obs()).values()
+    assert v["gripper_at_block"] and v["fingers_open"] and not v["holding"] and v["reached"]
+    assert bn.evaluate(_obs()).legal.tolist() == [True]  # rho_GRASP = fingers_open & ~holding & reached
+    far = bn.evaluate(_obs(grip=(1.2, 0.75, 0.43))).values()
+    assert not far["gripper_at_block"] and not far["reached"]
+    high = bn.evaluate(_obs(grip=(1.3, 0.75, 0.5))).values()  # above the cube but out of the fingers' reach
+    assert not high["gripper_at_block"]
+    held = bn.evaluate(_obs(grip=(1.3, 0.75, 0.423), widths=(0.024, 0.024)))
+    assert held.values()["holding"] and not held.values()["fingers_open"] and held.legal.tolist() == [False]
+    closed_on_nothing = bn.evaluate(_obs(grip=(1.2, 0.75, 0.43), widths=(0.0, 0.0))).values()
+    assert not closed_on_nothing["holding"]
+    at_goal = bn.evaluate(_obs(block=(1.4, 0.8, 0.6), grip=(1.4, 0.8, 0.6), widths=(0.024, 0.024))).values()
+    assert at_goal["block_at_goal"] and at_goal["held_at_goal"] and at_goal["transported"]
+
+
+def test_thresholds_are_config():
+    bn = make_bn(FetchThresholds(tau_reach=0.2))
+    assert bn.evaluate(_obs(grip=(1.2, 0.75, 0.43))).values()["gripper_at_block"]
+
+
+def test_wrong_observation_layout_and_action_shape_raise():
+    with pytest.raises(ObservationLayoutError, match="25"):
+        check_observation({"observation": np.zeros(10), "achieved_goal": np.zeros(3), "desired_goal": np.zeros(3)})
+    with pytest.raises(ObservationLayoutError, match="dict"):
+        check_observation(np.zeros(25))
+    env = make_env("se")
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match=r"expected \(3,\)"):
+        env.step(np.zeros(4))
+    import gymnasium as gym
+
+    with pytest.raises(ActionSpaceMismatchError):
+        CompoundEnforcer(gym.make("CartPole-v1"), make_bn(), make_slot())
+
+
+def _scripted(obs, ev):
+    x = obs["observation"]
+    grip, blk, goal = x[0:3], x[3:6], obs["desired_goal"]
+    v = ev.values()
+    if v["holding"]:
+        tgt = goal
+    elif v["gripper_at_block"]:
+        tgt = grip  # hold still: the BN closes the gripper
+    else:
+        tgt = blk + np.array([0, 0, 0.04]) if np.linalg.norm(grip[:2] - blk[:2]) > 0.01 else blk
+    return np.clip((tgt - grip) * 10, -1, 1)
+
+
+def test_scripted_controller_with_se_gripper_picks_and_places():
+    tracer = MemoryTracer()
+    env = make_env("se", tracer=tracer)
+    wins, episodes = 0, 20
+    ungrounded = 0
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(_scripted(obs, env.evaluation))
+            done = term or trunc
+        wins += info["is_success"]
+        ungrounded += info["precond"]["episode"]["slot_fire_ungrounded"]
+    assert wins / episodes >= 0.9
+    assert ungrounded == 0 and tracer.counts()["illegal"] == 0 and tracer.counts()["autofired"] >= episodes
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3), st.floats(0.0, 0.05), st.floats(0.0, 0.05),
+       st.floats(-1, 1), st.integers(0, 6))
+def test_sv_and_se_never_close_on_nothing(offset, w1, w2, proposal, timer):
+    """Over random observations: the gate closes only where the rule, holding, or the window at the block allow."""
+    bn, slot = make_bn(), make_slot()
+    block = np.array([1.3, 0.75, 0.425])
+    ev = bn.evaluate(_obs(grip=tuple(block + offset), block=tuple(block), widths=(w1, w2)))
+    gate = SlotGate(bn, slot)
+    gate.timer = timer
+    fire, reason = gate.decide(ev)
+    v = ev.values()
+    if fire:
+        assert ev.legal[0] or v["holding"] or (reason == "window" and v["reached"])
+        assert v["reached"] or v["holding"]  # never at nothing
+    if not v["reached"] and not v["holding"]:
+        assert not fire
+
+
+def test_verifier_overrides_the_gripper_and_traces():
+    tracer = MemoryTracer()
+    env = make_env("sv", tracer=tracer)
+    assert isinstance(env, CompoundVerifier) and env.action_space.shape == (4,)
+    obs, _ = env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0, 0, 0, -1.0]))  # close far from the cube: blocked, opened instead
+    assert info["precond"]["event"].kind == "blocked" and info["precond"]["executed_action"][3] == 1.0
