@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     bo.add_argument("--repeats", type=int, default=12)
     bo.add_argument("--json", action="store_true")
 
+    pl = sub.add_parser("plot", help="learning curves (mean line, std band over seeds) as a PNG")
+    pl.add_argument("env")
+    pl.add_argument("--results", default="benchmarks/results")
+    pl.add_argument("--out", default=None, help="PNG path (default benchmarks/results/ENV/curves.png)")
+
     g = sub.add_parser("bn", help="draw the domain's precondition BN")
     g.add_argument("env")
     g.add_argument("--png", default=None, help="image file (.png/.svg)")
@@ -117,6 +122,16 @@ def _cmd_table(a: argparse.Namespace) -> None:
     print(json.dumps(rows, indent=1) if a.json else format_table(a.env, rows))
 
 
+def _cmd_plot(a: argparse.Namespace) -> None:
+    from precondrl.experiments.tables import collect_curves, plot_curves
+
+    curves = collect_curves(a.env, a.results)
+    if not curves:
+        raise PrecondError(f"no learning curves for {a.env!r} under {a.results!r}: train with precondrl train first")
+    out = a.out or f"{a.results}/{a.env}/curves.png"
+    print(f"curves of {', '.join(sorted(curves))} drawn to {plot_curves(a.env, curves, out)}")
+
+
 def _cmd_bench(a: argparse.Namespace) -> None:
     from precondrl.experiments.bench import overhead
 
@@ -151,7 +166,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             demo(a.steps, a.episodes, a.out)
         else:
-            {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn}[a.cmd](a)
+            cmds = {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn,
+                    "plot": _cmd_plot}
+            cmds[a.cmd](a)
     except PrecondError as err:
         print(f"precondrl: error: {err}", file=sys.stderr)
         return 2

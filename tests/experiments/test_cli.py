@@ -20,7 +20,7 @@ def test_unknown_env_id_is_a_clear_error(capsys):
     assert main(["table", "atari-pong"]) == 2
     err = capsys.readouterr().err
     assert "unknown ENV 'atari-pong'" in err and "minigrid-om-1dlh" in err
-    assert main(["bn", "fetch-pick-place"]) == 2
+    assert main(["bn", "astoria-taxi"]) == 2
     assert "planned" in capsys.readouterr().err
 
 

@@ -39,6 +39,7 @@ class Domain:
     paper: dict[str, dict[str, float]] = field(default_factory=dict)
     agent: str = "ppo_rnd"
     eval_episodes: int = 500
+    policy_label: str = "PPO + RND"
 
 
 def _minigrid() -> Domain:
@@ -63,7 +64,7 @@ def _fetch() -> Domain:
         "sl": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
     }
     return Domain("fetch-pick-place", fetch.ENV_ID, fetch.make_env, fetch.make_bn, 50, paper, agent="sac_her",
-                  eval_episodes=100)
+                  eval_episodes=100, policy_label="SAC + HER")
 
 
 _FACTORIES: dict[str, Callable[[], Domain]] = {"minigrid-om-1dlh": _minigrid, "fetch-pick-place": _fetch}

@@ -14,12 +14,18 @@ from precondrl.experiments.registry import get_domain
 __all__ = ["METHOD_LABELS", "collect_rows", "format_table"]
 
 METHOD_LABELS = {
-    "baseline": "PPO + RND (baseline)",
-    "sv": "SV: PPO + RND",
-    "se": "SE: PPO + RND",
-    "sl": "SL: PPO + RND",
+    "baseline": "{pi} (baseline)",
+    "sv": "SV: {pi}",
+    "se": "SE: {pi}",
+    "sl": "SL: {pi}",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
+    "greedy": "greedy geometric walker",
+    "dijkstra": "Dijkstra (optimum)",
 }
+
+
+def _label(env_id: str, method: str) -> str:
+    return METHOD_LABELS.get(method, method).format(pi=get_domain(env_id).policy_label)
 _ORDER = list(METHOD_LABELS)
 
 
@@ -34,6 +40,8 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
     counts once (the newest file).
     """
     get_domain(env_id)  # validates the id
+    if not Path(results_dir).exists():
+        return []
     root = Path(results_dir) / env_id
     per: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
     if root.exists():
@@ -43,6 +51,7 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
                 continue
             per[r["placement"]][int(r["seed"])] = r
     rows = []
+    speed = speedups(collect_curves(env_id, results_dir))
     for method in sorted(per, key=lambda m: _ORDER.index(m) if m in _ORDER else 99):
         res = list(per[method].values())
         succ = np.array([r["success_rate"] for r in res])
@@ -51,35 +60,133 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
             "env_steps": int(np.mean([r["env_steps"] for r in res])),
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std(ddof=1)) if len(succ) > 1 else 0.0,
-            "norm_return": float(np.mean([r["norm_return"] for r in res])),
+            "norm_return": (float(np.mean([r["norm_return"] for r in res]))
+                            if all(r["norm_return"] is not None for r in res) else None),
             "n_seeds": len(res),
             "episodes_per_seed": int(np.mean([r["episodes"] for r in res])),
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
         })
+        if speed:
+            rows[-1].update({k: speed.get(method, {}).get(k) for k in ("steps_to_80pct", "speedup")})
     return rows
+
+
+def collect_curves(env_id: str, results_dir: str | Path = "benchmarks/results") -> dict[str, dict[str, Any]]:
+    """Learning curves per method from each run's ``metrics.jsonl`` (``success_eval`` rows).
+
+    Returns ``{method: {"steps": [...], "mean": [...], "std": [...], "n_seeds": k}}`` on the eval
+    steps all seeds share; a baseline run's ``success_eval_sv`` rows give the SV curve.
+    """
+    root = Path(results_dir) / env_id
+    per: dict[str, list[dict[int, float]]] = defaultdict(list)
+    for cfg_path in sorted(root.rglob("config.json")) if root.exists() else []:
+        cfg = json.loads(cfg_path.read_text())
+        mpath = cfg_path.parent / "metrics.jsonl"
+        if cfg.get("env_id") != env_id or not mpath.exists():
+            continue
+        rows = [json.loads(x) for x in mpath.read_text().splitlines() if x.strip()]
+        for key, method in (("success_eval", cfg["placement"]), ("success_eval_sv", "sv")):
+            curve = {int(r["global_step"]): float(r[key]) for r in rows if key in r}
+            if curve:
+                per[method].append(curve)
+    out: dict[str, dict[str, Any]] = {}
+    for method, curves in per.items():
+        steps = sorted(set.intersection(*(set(c) for c in curves)))
+        vals = np.array([[c[s] for s in steps] for c in curves])
+        out[method] = {"steps": steps, "mean": vals.mean(0).tolist(), "std": vals.std(0).tolist(),
+                       "n_seeds": len(curves)}
+    return out
+
+
+def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8) -> dict[str, dict[str, float | None]]:
+    """Section 4.1: env steps until a method first reaches ``fraction`` x the baseline's final success.
+
+    ``speedup`` = baseline's steps / method's steps (None when either never reaches the threshold).
+    """
+    base = curves.get("baseline")
+    if not base or not base["mean"] or base["mean"][-1] <= 0:
+        return {}
+    threshold = fraction * base["mean"][-1]
+
+    def first(c: dict[str, Any]) -> float | None:
+        return next((float(s) for s, m in zip(c["steps"], c["mean"], strict=True) if m >= threshold), None)
+
+    b = first(base)
+    out: dict[str, dict[str, float | None]] = {}
+    for method, c in curves.items():
+        s = first(c)
+        out[method] = {"steps_to_80pct": s, "speedup": (b / s) if (b and s) else None, "threshold": threshold}
+    return out
+
+
+def plot_curves(env_id: str, curves: dict[str, dict[str, Any]], path: str | Path) -> str:
+    """Mean line and std band over seeds per method (the paper's Figure 3a)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for method in sorted(curves, key=lambda m: _ORDER.index(m) if m in _ORDER else 99):
+        c = curves[method]
+        x, m, sd = np.array(c["steps"]), np.array(c["mean"]), np.array(c["std"])
+        ax.plot(x, m, label=f"{_label(env_id, method)} ({c['n_seeds']} seeds)")
+        ax.fill_between(x, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{env_id}: success vs env steps (mean +- std)")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return str(path)
 
 
 def _steps(n: float) -> str:
     return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.0f}k"
 
 
+def _num(v: Any, fmt: str) -> str:
+    return "-" if v is None or (isinstance(v, float) and v != v) else format(v, fmt)
+
+
+def _pct(mean: Any, std: Any) -> str:
+    if mean is None:
+        return "-"
+    return f"{100 * mean:.1f}" + ("" if std is None or std != std else f" +- {100 * std:.1f}")
+
+
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     """Our rows beside the paper's, as a plain-text table."""
     paper = get_domain(env_id).paper
-    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'Norm. ret':>9} {'seeds':>5} | " \
-           f"{'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
+    extra = any("speedup" in r for r in rows)
+    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'Norm.ret':>8} {'seeds':>5}"
+    if extra:
+        head += f" {'to 80%':>7} {'speedup':>7}"
+    head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
     lines = [f"{env_id}: ours (left) vs the paper (right)", head, "-" * len(head)]
+
+    def paper_cols(m: str) -> str:
+        p = paper.get(m)
+        if not p:
+            return f" | {'-':>11} {'-':>13} {'-':>9}"
+        return (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
+                f"{_num(p['norm_return'], '.2f'):>9}")
+
     seen = set()
     for r in rows:
         seen.add(r["method"])
-        p = paper.get(r["method"])
-        ps = (f"{_steps(p['env_steps']):>11} {100 * p['success_mean']:>6.1f} +- {100 * p['success_std']:<4.1f}"
-              f" {p['norm_return']:>9.2f}") if p else f"{'-':>11} {'-':>13} {'-':>9}"
-        lines.append(f"{METHOD_LABELS.get(r['method'], r['method']):<38} {_steps(r['env_steps']):>9} "
-                     f"{100 * r['success_mean']:>6.1f} +- {100 * r['success_std']:<4.1f} {r['norm_return']:>9.2f} "
-                     f"{r['n_seeds']:>5} | {ps}")
-    for m, p in paper.items():
+        line = (f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} "
+                f"{_pct(r['success_mean'], r['success_std']):>13} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}")
+        if extra:
+            to80 = r.get("steps_to_80pct")
+            line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
+        lines.append(line + paper_cols(r["method"]))
+    for m in paper:
         if m not in seen:
-            lines.append(f"{METHOD_LABELS.get(m, m):<38} {'(no result yet)':>39} | {_steps(p['env_steps']):>11} "
-                         f"{100 * p['success_mean']:>6.1f} +- {100 * p['success_std']:<4.1f} {p['norm_return']:>9.2f}")
+            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + (" " * 16 if extra else "")
+                         + paper_cols(m))
     return "\n".join(lines)

@@ -1,0 +1,43 @@
+import json
+
+from precondrl.cli import main
+from precondrl.experiments.tables import collect_curves, speedups
+
+ENV = "fetch-pick-place"
+
+
+def _run(root, name, placement, seed, curve, sv_curve=None, success=0.9):
+    d = root / ENV / name
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps({"env_id": ENV, "placement": placement, "seed": seed}))
+    rows = []
+    for i, v in enumerate(curve):
+        row = {"global_step": (i + 1) * 10_000, "success_eval": v}
+        if sv_curve:
+            row["success_eval_sv"] = sv_curve[i]
+        rows.append(json.dumps(row))
+    (d / "metrics.jsonl").write_text("\n".join(rows))
+    res = {"env_id": ENV, "placement": placement, "seed": seed, "success_rate": success, "env_steps": 10_000 * len(curve),
+           "norm_return": None, "episodes": 100, "trace_counts": {"illegal": 0}}
+    (d / f"eval_{placement}.json").write_text(json.dumps(res))
+
+
+def test_curves_speedup_and_fetch_table(tmp_path, capsys):
+    for s in (0, 1):
+        _run(tmp_path, f"baseline-s{s}", "baseline", s, [0.0, 0.2, 0.5, 0.8, 1.0], [0.0, 0.3, 0.6, 0.8, 1.0])
+        _run(tmp_path, f"se-s{s}", "se", s, [0.1, 0.9, 1.0, 1.0, 1.0])
+    curves = collect_curves(ENV, tmp_path)
+    assert set(curves) == {"baseline", "sv", "se"} and curves["se"]["n_seeds"] == 2
+    sp = speedups(curves)
+    assert sp["baseline"]["steps_to_80pct"] == 40_000 and sp["se"]["steps_to_80pct"] == 20_000
+    assert sp["se"]["speedup"] == 2.0 and sp["sv"]["speedup"] == 1.0
+    assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rows["se"]["speedup"] == 2.0 and rows["se"]["steps_to_80pct"] == 20_000 and rows["se"]["n_seeds"] == 2
+    assert main(["plot", ENV, "--results", str(tmp_path), "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_plot_without_results_is_an_error(tmp_path, capsys):
+    assert main(["plot", ENV, "--results", str(tmp_path)]) == 2
+    assert "no learning curves" in capsys.readouterr().err
