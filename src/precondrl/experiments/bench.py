@@ -20,12 +20,13 @@ from precondrl.experiments.registry import get_domain
 __all__ = ["overhead"]
 
 
-def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) -> tuple[float, list[int], set[int]]:
+def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) -> tuple[
+        tuple[float, float], list[int], set[int]]:
     """Step ``env``; reset with the next seed after an episode end (own ends, or the given ones)."""
     nav = env.get_wrapper_attr("bn").navigation if ends is None else None
     env.reset(seed=seeds[0])
     k, executed, own_ends = 1, [], set()
-    t0 = time.perf_counter()
+    t0, w0 = time.process_time(), time.perf_counter()
     for i, a in enumerate(actions):
         _, _, term, trunc, info = env.step(a)
         if ends is None:
@@ -39,7 +40,7 @@ def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) 
         if done:
             env.reset(seed=seeds[k])
             k += 1
-    return time.perf_counter() - t0, executed, own_ends
+    return (time.process_time() - t0, time.perf_counter() - w0), executed, own_ends
 
 
 def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) -> dict[str, Any]:
@@ -59,9 +60,15 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
         tr, _, _ = _run(raw, executed, seeds, ends)
         t_se.append(ts)
         t_raw.append(tr)
-    ratio = np.array(t_raw) / np.array(t_se)
-    return {"env_id": env_id, "steps_per_chunk": steps, "chunks": repeats,
-            "raw_steps_per_s": round(steps / float(np.median(t_raw)), 1),
-            "se_steps_per_s": round(steps / float(np.median(t_se)), 1),
+    cpu_raw, cpu_se = np.array([t[0] for t in t_raw]), np.array([t[0] for t in t_se])
+    wall_raw, wall_se = np.array([t[1] for t in t_raw]), np.array([t[1] for t in t_se])
+    ratio = cpu_raw / cpu_se
+    return {"env_id": env_id, "steps_per_chunk": steps, "chunks": repeats, "clock": "process CPU time",
+            "raw_steps_per_s": round(steps / float(np.median(cpu_raw)), 1),
+            "se_steps_per_s": round(steps / float(np.median(cpu_se)), 1),
             "ratio_median": round(float(np.median(ratio)), 4),
-            "ratio_min": round(float(ratio.min()), 4), "ratio_max": round(float(ratio.max()), 4)}
+            "ratio_total": round(float(cpu_raw.sum() / cpu_se.sum()), 4),
+            "ratio_min": round(float(ratio.min()), 4), "ratio_max": round(float(ratio.max()), 4),
+            "wall_raw_steps_per_s": round(steps / float(np.median(wall_raw)), 1),
+            "wall_se_steps_per_s": round(steps / float(np.median(wall_se)), 1),
+            "wall_ratio_median": round(float(np.median(wall_raw / wall_se)), 4)}

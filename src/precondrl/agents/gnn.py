@@ -1,0 +1,744 @@
+"""Goal-conditioned GNN + HER navigation policy for street-graph routing (paper section "beyond embodied").
+
+One forward pass of :class:`GoalGNN` for a goal node ``g`` yields ``Q(n, k | g)`` for *every* node
+``n`` and out-edge slot ``k`` of the graph, so acting is a table lookup for a whole leg and a
+training minibatch computes each goal's embedding once (transitions are grouped by goal).
+
+Architecture (a recurrent, shared-weight message-passing net over the reversed street graph):
+
+* **Inputs** (geometry only; nothing encodes a shortest path): per node the normalised lon/lat,
+  in/out degree, mean out-edge length; relative to the goal the offset ``(dx, dy)`` and the
+  straight-line distance (km), and a goal indicator. Per out-edge: its length, heading and its
+  straight-line progress towards the goal.
+* **Encoder** ``h0 = MLP(node features)``; an edge embedding is computed once per forward.
+* **Propagation**: ``iterations`` applications of one layer (shared weights):
+  ``msg(n <- m) = relu(A h_m + C h_n + E e_nm)`` over the out-neighbours ``m`` of ``n``
+  (value flows backwards along streets), aggregated by masked max and mean, then
+  ``h_n <- LayerNorm(h_n + MLP([h_n, max, mean]))``. Information travels one hop per iteration, so
+  ``iterations`` is the receptive field in hops (the Astoria graph's hop diameter is 53; the
+  straight-line baseline below covers what lies beyond it).
+* **Readout** (afterstate form): ``V(m | g) = -d_line(m, g) - softplus(MLP(h_m))`` (the true
+  remaining distance is never below the straight line), ``V(g | g) = 0`` (terminal), and
+  ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` with ``c`` the edge length in ``cost_unit`` metres;
+  invalid slots are ``-inf``.
+
+Training (:class:`GNNHERTrainer`): DQN with double-Q targets on (node, slot, next node, goal)
+transitions, reward ``-edge_length / cost_unit``, termination on reaching the goal, a hard-synced
+target network, epsilon-greedy exploration and a Huber loss. :class:`HERReplay` relabels with the
+``future`` strategy (an achieved node later in the same episode); relabelled goals are restricted
+to ``goal_pool`` (the training endpoints) so held-out endpoints never become training goals. Each
+goal in a minibatch is trained on its HER segment plus ``uniform_per_goal`` transitions drawn from
+the whole buffer (valid: the reward does not depend on the goal except through termination).
+
+Placements (the policy only navigates):
+
+* ``se``: full two-leg trips through :class:`~precondrl.placements.Enforcer`; g* (BN) picks the
+  leg's goal, pickup/dropoff fire by the gate during training and evaluation.
+* ``sv``: BN-unaware training on single navigation legs (source -> passenger of a training trip)
+  on the raw env; the Verifier gate is added only at inference.
+* ``sl``: trips through an :class:`~precondrl.placements.Observer`; a head P_psi over
+  (phi, sigma) is trained by cross-entropy on the BN's labels (:class:`~precondrl.placements.learner.SLLabeler`)
+  and combined with the navigation Q (as logits ``Q / sl_temperature``) by one joint argmax, no mask.
+
+Runs are resumable: ``config.json``, ``metrics.jsonl`` and an atomically written ``checkpoint.pt``
+(networks, optimisers, replay, RNG states, counters) in the run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from precondrl.core.errors import PrecondError
+
+__all__ = [
+    "GNNConfigError",
+    "GNNHERConfig",
+    "GNNHERTrainer",
+    "GoalBatch",
+    "GoalGNN",
+    "GraphTensors",
+    "HERReplay",
+    "QTablePolicy",
+]
+
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+
+
+class GNNConfigError(PrecondError, ValueError):
+    """A bad configuration value or input to the GNN agent (the message names it and the fix)."""
+
+
+# ---------------------------------------------------------------------------------------------- graph
+class GraphTensors:
+    """A :class:`~precondrl.domains.astoria.StreetNetwork` compiled to dense torch tables.
+
+    Attributes:
+        n_nodes, n_slots: graph size and move slots ``D`` (max out-degree).
+        nbr: ``(N, D)`` long out-neighbour indices, padded with the node itself.
+        mask: ``(N, D)`` bool valid slots.
+        cost: ``(N, D)`` float edge lengths in ``cost_unit`` metres (0 past the degree).
+        static: ``(N, F_s)`` static node features.
+        pos_km: ``(N, 2)`` planar node positions in km (equirectangular around the graph centre).
+        heading: ``(N, D, 2)`` unit heading of each out-edge.
+
+    Args:
+        network: the street network.
+        cost_unit: metres per unit of cost (reward scale).
+    """
+
+    n_static = 5
+    n_goal = 4
+    n_edge = 4
+
+    def __init__(self, network: Any, *, cost_unit: float = 100.0) -> None:
+        if not hasattr(network, "neighbors") or not hasattr(network, "lengths"):
+            raise GNNConfigError(f"GraphTensors needs a StreetNetwork, got {type(network).__name__}")
+        if not cost_unit > 0:
+            raise GNNConfigError(f"cost_unit must be > 0 metres, got {cost_unit!r}")
+        self.cost_unit = float(cost_unit)
+        nb = np.asarray(network.neighbors)
+        n, d = nb.shape
+        self.n_nodes, self.n_slots = int(n), int(d)
+        valid = nb >= 0
+        self_idx = np.repeat(np.arange(n)[:, None], d, axis=1)
+        nbr = np.where(valid, nb, self_idx)
+        lengths = np.where(valid, np.asarray(network.lengths), 0.0)
+        x, y = np.asarray(network.x, dtype=np.float64), np.asarray(network.y, dtype=np.float64)
+        if getattr(network, "geographic", True):
+            lat0 = math.radians(float(np.mean(y)))
+            px = np.radians(x - x.mean()) * math.cos(lat0) * 6371.0088
+            py = np.radians(y - y.mean()) * 6371.0088
+        else:
+            px, py = (x - x.mean()) / 1000.0, (y - y.mean()) / 1000.0
+        pos = np.stack([px, py], axis=1)
+        span = float(max(np.abs(pos).max(), 1e-6))
+        indeg = np.bincount(nb[valid], minlength=n)
+        outdeg = valid.sum(1)
+        mean_len = lengths.sum(1) / np.maximum(outdeg, 1) / self.cost_unit
+        static = np.stack([px / span, py / span, outdeg / d, indeg / d, mean_len], axis=1)
+        vec = pos[nbr] - pos[:, None, :]
+        norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+        heading = np.where(norm > 0, vec / np.maximum(norm, 1e-12), 0.0)
+        self.nbr = torch.as_tensor(nbr, dtype=torch.long)
+        self.mask = torch.as_tensor(valid)
+        self.cost = torch.as_tensor(lengths / self.cost_unit, dtype=torch.float32)
+        self.static = torch.as_tensor(static, dtype=torch.float32)
+        self.pos_km = torch.as_tensor(pos, dtype=torch.float32)
+        self.heading = torch.as_tensor(heading, dtype=torch.float32)
+        self.span_km = span
+        self.km_per_unit = self.cost_unit / 1000.0
+
+    def check_goals(self, goals: Any) -> torch.Tensor:
+        """``goals`` as a 1-d long tensor of node indices.
+
+        Raises:
+            GNNConfigError: not 1-d, empty, or out of range.
+        """
+        g = torch.as_tensor(np.asarray(goals), dtype=torch.long).reshape(-1) if not isinstance(goals, torch.Tensor) else goals.long().reshape(-1)
+        if g.numel() == 0:
+            raise GNNConfigError("goals is empty; pass at least one goal node index")
+        if int(g.min()) < 0 or int(g.max()) >= self.n_nodes:
+            raise GNNConfigError(f"goal indices must be in 0..{self.n_nodes - 1}, got min {int(g.min())}, max {int(g.max())}")
+        return g
+
+    def line_units(self, goals: torch.Tensor) -> torch.Tensor:
+        """``(B, N)`` straight-line distance of every node to each goal, in cost units."""
+        diff = self.pos_km[None, :, :] - self.pos_km[goals][:, None, :]
+        return diff.norm(dim=-1) / self.km_per_unit
+
+
+# ---------------------------------------------------------------------------------------------- network
+class GoalGNN(nn.Module):
+    """Goal-conditioned recurrent message-passing Q network (see the module docstring).
+
+    Args:
+        hidden: width of node states.
+        iterations: applications of the shared propagation layer (receptive field in hops).
+
+    Raises:
+        GNNConfigError: ``hidden`` or ``iterations`` < 1.
+    """
+
+    def __init__(self, hidden: int = 32, iterations: int = 32) -> None:
+        super().__init__()
+        if int(hidden) < 1 or int(iterations) < 1:
+            raise GNNConfigError(f"hidden and iterations must be >= 1, got {hidden!r}, {iterations!r}")
+        self.hidden, self.iterations = int(hidden), int(iterations)
+        h = self.hidden
+        fin = GraphTensors.n_static + GraphTensors.n_goal
+        self.enc = nn.Sequential(nn.Linear(fin, h), nn.ReLU(), nn.Linear(h, h))
+        self.edge = nn.Linear(GraphTensors.n_edge, h)
+        self.ac = nn.Linear(h, 2 * h)  # [A h_m | C h_n] in one matmul
+        self.upd = nn.Sequential(nn.Linear(3 * h, h), nn.ReLU(), nn.Linear(h, h))
+        self.norm = nn.LayerNorm(h)
+        self.out = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 1))
+        self.forward_count = 0  # goal embeddings computed (for tests and profiling)
+
+    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
+        """``(B, N)`` values ``V(n | g)`` (in cost units, <= 0; exactly 0 at the goal) for each goal."""
+        g = graph.check_goals(goals)
+        b, n = g.numel(), graph.n_nodes
+        self.forward_count += b
+        line = graph.line_units(g)  # (B, N)
+        rel = (graph.pos_km[None] - graph.pos_km[g][:, None]) / graph.span_km  # (B, N, 2)
+        is_goal = torch.zeros(b, n)
+        is_goal[torch.arange(b), g] = 1.0
+        dist_km = line * graph.km_per_unit
+        feat = torch.cat(
+            [graph.static[None].expand(b, -1, -1), rel, (dist_km / graph.span_km)[..., None], is_goal[..., None]], dim=-1
+        )
+        h = self.enc(feat)
+        nbr, mask = graph.nbr, graph.mask
+        progress = (line[:, nbr] - line[:, :, None]) / torch.clamp(graph.cost[None], min=1e-3)  # (B, N, D)
+        efeat = torch.cat(
+            [graph.cost[None, ..., None].expand(b, -1, -1, -1), graph.heading[None].expand(b, -1, -1, -1), progress[..., None].clamp(-1.5, 1.5)],
+            dim=-1,
+        )
+        # once per forward; padded slots get a large negative bias so relu zeroes their messages
+        e = self.edge(efeat) + (~mask)[None, :, :, None].float() * -1e4  # (B, N, D, H)
+        deg = mask.sum(1).clamp(min=1).float()[None, :, None]
+        h_dim = self.hidden
+        for _ in range(self.iterations):
+            ac = self.ac(h)
+            msg = torch.relu(ac[..., :h_dim][:, nbr] + ac[..., None, h_dim:] + e)
+            mx = msg.amax(dim=2)  # messages are >= 0 and padded ones are 0: neutral for max and sum
+            mean = msg.sum(dim=2) / deg
+            h = self.norm(h + self.upd(torch.cat([h, mx, mean], dim=-1)))
+        v = -line - nn.functional.softplus(self.out(h).squeeze(-1))
+        return v.masked_fill(is_goal.bool(), 0.0)
+
+    def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N, D)`` ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)``; invalid slots ``-inf``."""
+        v = self.node_values(graph, goals) if values is None else values
+        q = -graph.cost[None] + v[:, graph.nbr]
+        return q.masked_fill(~graph.mask[None], float("-inf"))
+
+
+# ---------------------------------------------------------------------------------------------- replay
+@dataclass
+class GoalBatch:
+    """A minibatch grouped by goal: ``goals[i]`` is trained on transitions ``index[i]`` (buffer slots)."""
+
+    goals: np.ndarray
+    node: list[np.ndarray]
+    slot: list[np.ndarray]
+    nxt: list[np.ndarray]
+    n_relabelled: int = 0
+
+
+class HERReplay:
+    """Ring buffer of navigation transitions with episode-aware HER (``future``) relabelling.
+
+    Transitions of one episode are added together (:meth:`add_episode`) so an episode is contiguous;
+    each remembers the absolute index one past its episode's end.
+
+    Args:
+        capacity: maximum transitions kept (oldest dropped first).
+        goal_pool: ``(N,)`` bool: nodes allowed as (relabelled) training goals; None = all.
+
+    Raises:
+        GNNConfigError: capacity < 1.
+    """
+
+    def __init__(self, capacity: int, n_nodes: int, *, goal_pool: np.ndarray | None = None) -> None:
+        if int(capacity) < 1:
+            raise GNNConfigError(f"replay capacity must be >= 1, got {capacity!r}")
+        self.capacity, self.n_nodes = int(capacity), int(n_nodes)
+        self.node = np.zeros(self.capacity, dtype=np.int32)
+        self.slot = np.zeros(self.capacity, dtype=np.int8)
+        self.nxt = np.zeros(self.capacity, dtype=np.int32)
+        self.goal = np.zeros(self.capacity, dtype=np.int32)
+        self.ep_end = np.zeros(self.capacity, dtype=np.int64)
+        self.total = 0
+        pool = np.ones(self.n_nodes, dtype=bool) if goal_pool is None else np.asarray(goal_pool, dtype=bool)
+        if pool.shape != (self.n_nodes,) or not pool.any():
+            raise GNNConfigError(f"goal_pool must be a non-empty (n_nodes,) bool mask, got shape {pool.shape}")
+        self.goal_pool = pool
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    def add_episode(self, node: Sequence[int], slot: Sequence[int], nxt: Sequence[int], goal: Sequence[int]) -> None:
+        """Append one episode's moves (equal-length sequences; empty is a no-op).
+
+        Raises:
+            GNNConfigError: lengths differ, or the episode is longer than the buffer.
+        """
+        k = len(node)
+        if not (len(slot) == len(nxt) == len(goal) == k):
+            raise GNNConfigError(f"episode arrays differ in length: {k}, {len(slot)}, {len(nxt)}, {len(goal)}")
+        if k == 0:
+            return
+        if k > self.capacity:
+            raise GNNConfigError(f"an episode of {k} moves does not fit a replay of capacity {self.capacity}")
+        idx = (self.total + np.arange(k)) % self.capacity
+        self.node[idx], self.slot[idx], self.nxt[idx], self.goal[idx] = node, slot, nxt, goal
+        self.total += k
+        self.ep_end[idx] = self.total
+
+    def _oldest(self) -> int:
+        return max(0, self.total - self.capacity)
+
+    def sample(
+        self, rng: np.random.Generator, n_goals: int, *, her_ratio: float = 0.8, uniform_per_goal: int = 256, max_segment: int = 256
+    ) -> GoalBatch:
+        """Draw ``n_goals`` anchor transitions; relabel each (prob ``her_ratio``) with a future achieved node.
+
+        Each goal's transitions are the anchor's episode segment up to that goal (the HER
+        transitions) plus ``uniform_per_goal`` uniform buffer transitions.
+
+        Raises:
+            GNNConfigError: the buffer is empty or an argument is out of range.
+        """
+        if len(self) == 0:
+            raise GNNConfigError("the replay is empty; collect transitions before sampling")
+        if n_goals < 1 or not 0.0 <= her_ratio <= 1.0 or uniform_per_goal < 0:
+            raise GNNConfigError(f"bad sample args n_goals={n_goals}, her_ratio={her_ratio}, uniform_per_goal={uniform_per_goal}")
+        lo, size, cap = self._oldest(), len(self), self.capacity
+        goals, nodes, slots, nxts = [], [], [], []
+        n_rel = 0
+        for _ in range(n_goals):
+            t = lo + int(rng.integers(size))
+            end = int(self.ep_end[t % cap])
+            seg_end = end
+            goal = int(self.goal[t % cap])
+            if rng.random() < her_ratio:
+                fut = (np.arange(t, min(end, t + max_segment))) % cap
+                ok = fut[self.goal_pool[self.nxt[fut]]]
+                if ok.size:
+                    j = int(ok[rng.integers(ok.size)])
+                    goal = int(self.nxt[j])
+                    seg_end = t + int((j - t % cap) % cap) + 1
+                    n_rel += 1
+            seg = np.arange(t, min(seg_end, t + max_segment)) % cap
+            uni = (lo + rng.integers(size, size=uniform_per_goal)) % cap
+            idx = np.concatenate([seg, uni])
+            goals.append(goal)
+            nodes.append(self.node[idx].astype(np.int64))
+            slots.append(self.slot[idx].astype(np.int64))
+            nxts.append(self.nxt[idx].astype(np.int64))
+        return GoalBatch(np.asarray(goals, dtype=np.int64), nodes, slots, nxts, n_rel)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("node", "slot", "nxt", "goal", "ep_end", "total", "goal_pool", "capacity")}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if int(state["capacity"]) != self.capacity:
+            raise GNNConfigError(f"checkpoint replay capacity {state['capacity']} != configured {self.capacity}")
+        for k in ("node", "slot", "nxt", "goal", "ep_end", "goal_pool"):
+            setattr(self, k, np.asarray(state[k]).copy())
+        self.total = int(state["total"])
+
+
+# ---------------------------------------------------------------------------------------------- policy
+class QTablePolicy:
+    """Greedy navigation from cached per-goal Q tables: ``policy(obs) -> move slot``.
+
+    The goal is g*'s node (:func:`~precondrl.domains.astoria.bn.target_node`); the table for a
+    goal is computed once (one GNN forward) and reused for the whole leg and later legs.
+
+    Args:
+        model: the trained :class:`GoalGNN`.
+        graph: the graph tensors.
+        batch: goals per forward when precomputing.
+    """
+
+    def __init__(self, model: GoalGNN, graph: GraphTensors, *, batch: int = 32) -> None:
+        self.model, self.graph, self.batch = model, graph, int(batch)
+        self._tables: dict[int, np.ndarray] = {}
+
+    def precompute(self, goals: Sequence[int]) -> None:
+        """Compute the tables of many goals in batches."""
+        todo = sorted({int(g) for g in goals} - set(self._tables))
+        with torch.no_grad():
+            for i in range(0, len(todo), self.batch):
+                chunk = todo[i : i + self.batch]
+                q = self.model.q_values(self.graph, chunk).numpy()
+                for g, t in zip(chunk, q, strict=True):
+                    self._tables[g] = t
+
+    def table(self, goal: int) -> np.ndarray:
+        """``(N, D)`` Q table of one goal."""
+        g = int(goal)
+        if g not in self._tables:
+            self.precompute([g])
+        return self._tables[g]
+
+    def clear(self) -> None:
+        self._tables.clear()
+
+    def move(self, here: int, goal: int) -> int:
+        """Greedy slot from node ``here`` towards ``goal``."""
+        return int(np.argmax(self.table(goal)[int(here)]))
+
+    def __call__(self, obs: np.ndarray) -> int:
+        from precondrl.domains.astoria.bn import target_node
+
+        o = np.asarray(obs)
+        return self.move(int(o[0]), int(target_node(o)))
+
+
+# ---------------------------------------------------------------------------------------------- trainer
+@dataclass
+class GNNHERConfig:
+    """Hyper-parameters of :class:`GNNHERTrainer` (all saved to ``config.json``)."""
+
+    placement: str = "se"
+    graph: str = "astoria"
+    seed: int = 0
+    steps: int = 1_000_000
+    hidden: int = 32
+    iterations: int = 24
+    cost_unit: float = 100.0
+    lr: float = 1e-3
+    n_envs: int = 16
+    horizon: int = 200
+    buffer_size: int = 1_000_000
+    learning_starts: int = 2_000
+    train_every: int = 128
+    updates_per_train: int = 1
+    goals_per_batch: int = 8
+    uniform_per_goal: int = 256
+    her_ratio: float = 0.8
+    target_every: int = 50
+    eps_start: float = 0.5
+    eps_end: float = 0.05
+    eps_fraction: float = 0.3
+    table_refresh: int = 2_000
+    huber_delta: float = 1.0
+    grad_clip: float = 10.0
+    held_out_fraction: float = 0.2
+    split_seed: int = 0
+    checkpoint_every: int = 50_000
+    log_every: int = 10_000
+    sl_temperature: float = 1.0
+    sl_lr: float = 3e-3
+    sl_updates_per_train: int = 4
+    sl_batch: int = 256
+    sl_buffer: int = 100_000
+    threads: int = 1
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        """Raises: GNNConfigError: an out-of-range value."""
+        if self.placement not in ("se", "sv", "sl"):
+            raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
+        for name in ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise GNNConfigError(f"{name} must be a positive int, got {v!r}")
+        if not 0.0 <= self.her_ratio <= 1.0:
+            raise GNNConfigError(f"her_ratio must be in [0, 1], got {self.her_ratio!r}")
+        if not (0.0 <= self.eps_end <= 1.0 and 0.0 <= self.eps_start <= 1.0 and 0.0 < self.eps_fraction <= 1.0):
+            raise GNNConfigError("eps_start/eps_end must be in [0, 1] and eps_fraction in (0, 1]")
+        if self.lr <= 0 or self.cost_unit <= 0:
+            raise GNNConfigError("lr and cost_unit must be > 0")
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class GNNHERTrainer:
+    """Train the GNN + HER navigation policy under a placement (see the module docstring).
+
+    Args:
+        config: the hyper-parameters.
+        network: a StreetNetwork (default: ``load_network(config.graph)``).
+        run_dir: where ``config.json``, ``metrics.jsonl`` and ``checkpoint.pt`` go (None: nothing written).
+        resume: continue from ``run_dir/checkpoint.pt`` when it exists.
+
+    Raises:
+        GNNConfigError: a bad config, or a checkpoint whose config differs in a training-relevant field.
+    """
+
+    def __init__(self, config: GNNHERConfig, *, network: Any = None, run_dir: str | os.PathLike[str] | None = None, resume: bool = True) -> None:
+        from precondrl.domains.astoria import load_network, make_bn, split_nodes, train_trip_sampler
+
+        config.validate()
+        self.config = c = config
+        torch.set_num_threads(int(c.threads))
+        self.network = load_network(c.graph) if network is None else load_network(network)
+        net = self.network
+        self.graph = GraphTensors(net, cost_unit=c.cost_unit)
+        self.split = split_nodes(net, held_out_fraction=c.held_out_fraction, seed=c.split_seed)
+        pool = np.zeros(net.n_nodes, dtype=bool)
+        pool[[net.index(v) for v in self.split.train]] = True
+        self.goal_pool = pool
+        self.sampler = train_trip_sampler(net, self.split)
+        self.rng = np.random.default_rng(c.seed)
+        self.torch_gen = torch.Generator().manual_seed(c.seed)
+        torch.manual_seed(c.seed)
+        self.model = GoalGNN(c.hidden, c.iterations)
+        self.target = GoalGNN(c.hidden, c.iterations)
+        self.target.load_state_dict(self.model.state_dict())
+        self.optim = torch.optim.Adam(self.model.parameters(), lr=c.lr)
+        self.replay = HERReplay(c.buffer_size, net.n_nodes, goal_pool=pool)
+        self.bn = make_bn(net)
+        self.p_head: nn.Module | None = None
+        if c.placement == "sl":
+            from precondrl.placements.learner import make_p_head
+
+            self.p_dim = self.bn.feature_dim
+            self.p_head = make_p_head(self.p_dim, len(self.bn.structural))
+            self.p_optim = torch.optim.Adam(self.p_head.parameters(), lr=c.sl_lr)
+            self.p_x = np.zeros((c.sl_buffer, self.p_dim), dtype=np.float32)
+            self.p_y = np.zeros(c.sl_buffer, dtype=np.int64)
+            self.p_n = 0
+        self.policy = QTablePolicy(self.model, self.graph)
+        self.env_steps = 0
+        self.updates = 0
+        self.episodes = 0
+        self.successes: list[float] = []
+        self.wall_s = 0.0
+        self.run_dir = None if run_dir is None else Path(run_dir)
+        if self.run_dir is not None:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            cfg_path = self.run_dir / CONFIG
+            ck = self.run_dir / CHECKPOINT
+            if resume and ck.exists():
+                self._load(ck)
+            else:
+                cfg_path.write_text(json.dumps(asdict(c), indent=2, sort_keys=True))
+
+    # ------------------------------------------------------------------ envs
+    def _make_envs(self) -> list[Any]:
+        from precondrl.domains.astoria import make_env
+
+        c = self.config
+        kind = {"se": "se", "sv": "raw", "sl": "sl"}[c.placement]
+        seeds = self.rng.integers(2**31 - 1, size=c.n_envs)
+        return [make_env(kind, graph=self.network, trips=self.sampler, horizon=c.horizon, seed=int(s)) for s in seeds]
+
+    def epsilon(self) -> float:
+        c = self.config
+        frac = min(1.0, self.env_steps / max(1.0, c.eps_fraction * c.steps))
+        return c.eps_start + frac * (c.eps_end - c.eps_start)
+
+    # ------------------------------------------------------------------ learning
+    def _td_update(self) -> float:
+        c = self.config
+        batch = self.replay.sample(self.rng, c.goals_per_batch, her_ratio=c.her_ratio, uniform_per_goal=c.uniform_per_goal)
+        goals = torch.as_tensor(batch.goals)
+        v = self.model.node_values(self.graph, goals)
+        q = self.model.q_values(self.graph, goals, values=v)
+        with torch.no_grad():
+            q_t = self.target.q_values(self.graph, goals)
+            a_star = q.detach().argmax(dim=-1)  # double DQN: online argmax, target value
+            v_next = q_t.gather(-1, a_star[..., None]).squeeze(-1)  # (B, N)
+        losses = []
+        for i in range(len(batch.goals)):
+            n, k, m = (torch.as_tensor(a) for a in (batch.node[i], batch.slot[i], batch.nxt[i]))
+            g = int(batch.goals[i])
+            keep = n != g  # transitions leaving the goal are post-terminal
+            n, k, m = n[keep], k[keep], m[keep]
+            if n.numel() == 0:
+                continue
+            pred = q[i, n, k]
+            done = m == g
+            target = -self.graph.cost[n, k] + torch.where(done, torch.zeros(()), v_next[i, m])
+            losses.append(nn.functional.huber_loss(pred, target, delta=c.huber_delta, reduction="mean"))
+        if not losses:
+            return float("nan")
+        loss = torch.stack(losses).mean()
+        self.optim.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
+        self.optim.step()
+        self.updates += 1
+        if self.updates % c.target_every == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return float(loss.detach())
+
+    def _sl_update(self) -> None:
+        c = self.config
+        assert self.p_head is not None
+        size = min(self.p_n, c.sl_buffer)
+        idx = self.rng.integers(size, size=min(c.sl_batch, size))
+        x = torch.as_tensor(self.p_x[idx])
+        y = torch.as_tensor(self.p_y[idx])
+        loss = nn.functional.cross_entropy(self.p_head(x), y)
+        self.p_optim.zero_grad()
+        loss.backward()
+        self.p_optim.step()
+
+    def sl_action(self, obs: dict[str, np.ndarray], nav_slot_q: np.ndarray) -> int:
+        """SL's joint argmax over (nav slots, pickup, dropoff) from Q / T and P_psi (no mask)."""
+        from precondrl.placements.learner import joint_logits, joint_to_env_action
+
+        assert self.p_head is not None
+        d = self.network.max_degree
+        nav = torch.as_tensor(np.where(np.isfinite(nav_slot_q), nav_slot_q / self.config.sl_temperature, -1e9), dtype=torch.float32)
+        feat = torch.as_tensor(np.asarray(obs["precond"][: self.p_dim], dtype=np.float32))
+        with torch.no_grad():
+            j = int(joint_logits(nav[:d], self.p_head(feat)).argmax())
+        return joint_to_env_action(self.bn, j)
+
+    # ------------------------------------------------------------------ collection
+    def train(self, steps: int | None = None, *, callback: Callable[[GNNHERTrainer], None] | None = None) -> GNNHERTrainer:
+        """Collect and learn until ``env_steps >= steps`` (default ``config.steps``); resumable."""
+        from precondrl.domains.astoria.bn import target_node
+        from precondrl.placements.learner import SLLabeler
+
+        c = self.config
+        total = c.steps if steps is None else int(steps)
+        if total < 1:
+            raise GNNConfigError(f"steps must be >= 1, got {steps!r}")
+        envs = self._make_envs()
+        labeler = SLLabeler(self.bn) if c.placement == "sl" else None
+        nav_only = c.placement == "sv"
+        obs = [e.reset()[0] for e in envs]
+        stage: list[list[list[int]]] = [[[], [], [], []] for _ in envs]
+        t0 = time.time()
+        next_train = self.env_steps + c.train_every
+        next_refresh = self.env_steps + c.table_refresh
+        next_ck = self.env_steps + c.checkpoint_every
+        next_log = self.env_steps + c.log_every
+        losses: list[float] = []
+        while self.env_steps < total:
+            eps = self.epsilon()
+            for i, env in enumerate(envs):
+                ob = obs[i]
+                o = ob["obs"] if isinstance(ob, dict) else ob
+                here = int(o[0])
+                goal = int(o[1]) if nav_only else int(target_node(o))
+                tab = self.policy.table(goal)[here]
+                deg = int(self.network.degree[here])
+                slot = int(self.rng.integers(deg)) if self.rng.random() < eps else int(np.argmax(tab))
+                action = slot
+                if labeler is not None:
+                    ev = env.get_wrapper_attr("evaluation")
+                    j = self.p_n % c.sl_buffer
+                    self.p_x[j] = ob["precond"][: self.p_dim]
+                    self.p_y[j] = labeler(ev)
+                    self.p_n += 1
+                    action = self.sl_action(ob, tab) if self.rng.random() >= eps else slot
+                    if self.rng.random() < eps * 0.1:  # rare structural exploration
+                        action = int(self.rng.choice([self.bn.structural[0].action, self.bn.structural[1].action]))
+                ob2, _, term, trunc, info = env.step(action)
+                self.env_steps += 1
+                o2 = ob2["obs"] if isinstance(ob2, dict) else ob2
+                there = int(o2[0])
+                if there != here and action < self.network.max_degree and here != goal:
+                    for lst, val in zip(stage[i], (here, action, there, goal), strict=True):
+                        lst.append(val)
+                reached_leg = nav_only and there == goal
+                if term or trunc or reached_leg:
+                    self.replay.add_episode(*stage[i])
+                    stage[i] = [[], [], [], []]
+                    self.episodes += 1
+                    self.successes.append(float(bool(info.get("success", False)) or reached_leg))
+                    ob2, _ = env.reset()
+                obs[i] = ob2
+            if self.env_steps >= next_refresh:
+                self.policy.clear()
+                next_refresh += c.table_refresh
+            if self.env_steps >= next_train:
+                next_train += c.train_every
+                if self.p_head is not None and self.p_n > 0:  # P_psi learns from the first labels on
+                    for _ in range(c.sl_updates_per_train):
+                        self._sl_update()
+                if len(self.replay) >= c.learning_starts:
+                    for _ in range(c.updates_per_train):
+                        losses.append(self._td_update())
+                    self.policy.clear()
+            if self.env_steps >= next_log:
+                next_log += c.log_every
+                self._log(losses, time.time() - t0)
+                losses = []
+            if self.env_steps >= next_ck and self.run_dir is not None:
+                next_ck += c.checkpoint_every
+                self.wall_s += time.time() - t0
+                t0 = time.time()
+                self.save()
+            if callback is not None:
+                callback(self)
+        for i in range(len(envs)):  # unfinished episodes still teach navigation
+            self.replay.add_episode(*stage[i])
+        self.wall_s += time.time() - t0
+        self.policy.clear()
+        if self.run_dir is not None:
+            self.save()
+        return self
+
+    def _log(self, losses: list[float], elapsed: float) -> None:
+        recent = self.successes[-200:]
+        row = {
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "episodes": self.episodes,
+            "train_success": float(np.mean(recent)) if recent else float("nan"),
+            "loss": float(np.nanmean(losses)) if losses else float("nan"),
+            "epsilon": self.epsilon(),
+            "wall_s": self.wall_s + elapsed,
+        }
+        if self.run_dir is not None:
+            with open(self.run_dir / METRICS, "a") as f:
+                f.write(json.dumps(row) + "\n")
+
+    # ------------------------------------------------------------------ checkpoint
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "config": asdict(self.config),
+            "model": self.model.state_dict(),
+            "target": self.target.state_dict(),
+            "optim": self.optim.state_dict(),
+            "replay": self.replay.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "counters": {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes, "wall_s": self.wall_s},
+            "successes": self.successes[-1000:],
+        }
+        if self.p_head is not None:
+            state["p_head"] = self.p_head.state_dict()
+            state["p_optim"] = self.p_optim.state_dict()
+            state["p_data"] = {"x": self.p_x, "y": self.p_y, "n": self.p_n}
+        return state
+
+    def save(self, path: str | os.PathLike[str] | None = None) -> Path:
+        """Write the checkpoint atomically (default ``run_dir/checkpoint.pt``)."""
+        if path is None:
+            if self.run_dir is None:
+                raise GNNConfigError("no run_dir: pass a path to save()")
+            path = self.run_dir / CHECKPOINT
+        p = Path(path)
+        _atomic_torch_save(self.state_dict(), p)
+        return p
+
+    _RELEVANT = ("placement", "graph", "hidden", "iterations", "cost_unit", "buffer_size", "held_out_fraction", "split_seed", "seed")
+
+    def _load(self, path: Path) -> None:
+        state = torch.load(path, weights_only=False)
+        old = state["config"]
+        diff = [k for k in self._RELEVANT if old.get(k) != getattr(self.config, k)]
+        if diff:
+            raise GNNConfigError(f"checkpoint {path} was made with a different config ({', '.join(diff)}); use another run dir")
+        self.model.load_state_dict(state["model"])
+        self.target.load_state_dict(state["target"])
+        self.optim.load_state_dict(state["optim"])
+        self.replay.load_state_dict(state["replay"])
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        cnt = state["counters"]
+        self.env_steps, self.updates, self.episodes, self.wall_s = int(cnt["env_steps"]), int(cnt["updates"]), int(cnt["episodes"]), float(cnt["wall_s"])
+        self.successes = list(state["successes"])
+        if self.p_head is not None and "p_head" in state:
+            self.p_head.load_state_dict(state["p_head"])
+            self.p_optim.load_state_dict(state["p_optim"])
+            self.p_x, self.p_y, self.p_n = state["p_data"]["x"], state["p_data"]["y"], int(state["p_data"]["n"])
+        self.policy.clear()

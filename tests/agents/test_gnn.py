@@ -1,0 +1,210 @@
+"""GNN + HER navigation agent on the small zone-7 street graph (fast)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("networkx")
+
+from precondrl.agents.gnn import (  # noqa: E402
+    CHECKPOINT,
+    GNNConfigError,
+    GNNHERConfig,
+    GNNHERTrainer,
+    GoalGNN,
+    GraphTensors,
+    HERReplay,
+    QTablePolicy,
+)
+from precondrl.domains.astoria import load_network, make_env, make_eval_trips, run_episode  # noqa: E402
+from precondrl.domains.astoria.experiment import evaluate_policy, evaluate_trainer  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.set_num_threads(1)
+    return load_network("astoria-zone7")
+
+
+@pytest.fixture(scope="module")
+def graph(net):
+    return GraphTensors(net)
+
+
+def _tiny(**kw):
+    base = dict(
+        graph="astoria-zone7", steps=3000, hidden=16, iterations=6, n_envs=4, learning_starts=300, train_every=64,
+        goals_per_batch=4, uniform_per_goal=64, buffer_size=20_000, checkpoint_every=1000, log_every=1000,
+    )
+    base.update(kw)
+    return GNNHERConfig(**base)
+
+
+# ------------------------------------------------------------------ network
+def test_q_table_shapes_masks_and_terminal(net, graph):
+    torch.manual_seed(0)
+    m = GoalGNN(16, 4)
+    with torch.no_grad():
+        q = m.q_values(graph, [0, 5])
+    assert q.shape == (2, net.n_nodes, net.max_degree)
+    assert torch.isinf(q[:, ~graph.mask]).all() and torch.isfinite(q[:, graph.mask]).all()
+    # a move into the goal is worth exactly -edge cost (V(g | g) = 0, terminal)
+    g = 5
+    preds = [(i, k) for i in range(net.n_nodes) for k in range(net.degree[i]) if net.neighbors[i, k] == g]
+    for i, k in preds:
+        assert q[1, i, k].item() == pytest.approx(-net.lengths[i, k] / graph.cost_unit, rel=1e-5)
+    # values never exceed minus the straight-line distance (admissible by construction)
+    with torch.no_grad():
+        v = m.node_values(graph, [g])
+    assert (v <= -graph.line_units(torch.tensor([g])) + 1e-5).all()
+
+
+def test_features_are_geometric_only(graph):
+    # node inputs: 5 static + 4 goal-relative; nothing depends on shortest paths
+    assert graph.static.shape[1] == GraphTensors.n_static
+    assert torch.allclose(graph.line_units(torch.tensor([3]))[0, 3], torch.tensor(0.0))
+
+
+def test_bad_inputs_raise(graph):
+    m = GoalGNN(8, 2)
+    with pytest.raises(GNNConfigError):
+        m.q_values(graph, [graph.n_nodes])
+    with pytest.raises(GNNConfigError):
+        m.q_values(graph, [])
+    with pytest.raises(GNNConfigError):
+        GoalGNN(0, 3)
+    with pytest.raises(GNNConfigError):
+        GraphTensors(object())
+    with pytest.raises(GNNConfigError):
+        GNNHERConfig(placement="bogus").validate()
+    with pytest.raises(GNNConfigError):
+        GNNHERConfig(steps=0).validate()
+    with pytest.raises(GNNConfigError):
+        HERReplay(0, 10)
+    r = HERReplay(10, 4)
+    with pytest.raises(GNNConfigError):
+        r.sample(np.random.default_rng(0), 2)
+    with pytest.raises(GNNConfigError):
+        r.add_episode([0, 1], [0], [1, 2], [3, 3])
+
+
+# ------------------------------------------------------------------ HER
+def test_her_future_relabelling_is_correct():
+    n = 10
+    pool = np.ones(n, dtype=bool)
+    pool[[7]] = False  # a "held-out" node: never a relabelled goal
+    r = HERReplay(100, n, goal_pool=pool)
+    # episode A: 0 -> 1 -> 2 -> 7 -> 3 (goal 9 never reached); episode B: 4 -> 5 -> 6 (goal 6)
+    r.add_episode([0, 1, 2, 7], [0, 0, 0, 0], [1, 2, 7, 3], [9, 9, 9, 9])
+    r.add_episode([4, 5], [1, 1], [5, 6], [6, 6])
+    rng = np.random.default_rng(0)
+    achieved_a = {0: [1, 2, 3], 1: [2, 3], 2: [3], 7: [3]}  # node -> future achieved goals in the pool
+    for _ in range(50):
+        b = r.sample(rng, 4, her_ratio=1.0, uniform_per_goal=0)
+        assert b.n_relabelled == 4
+        for g, nodes, nxt in zip(b.goals, b.node, b.nxt, strict=True):
+            assert pool[g]
+            start = int(nodes[0])
+            if start in achieved_a:
+                assert g in achieved_a[start]
+            else:
+                assert start in (4, 5) and g in (5, 6)
+            # the HER segment is contiguous and ends exactly where the goal is achieved
+            assert nxt[-1] == g
+            assert (nodes[1:] == nxt[:-1]).all()
+    b = r.sample(rng, 8, her_ratio=0.0, uniform_per_goal=3)
+    assert b.n_relabelled == 0 and set(b.goals) <= {9, 6}
+    assert all(len(x) >= 3 for x in b.node)
+
+
+def test_replay_ring_overwrites_oldest():
+    r = HERReplay(5, 10)
+    r.add_episode([0, 1, 2], [0, 0, 0], [1, 2, 3], [3, 3, 3])
+    r.add_episode([4, 5, 6], [0, 0, 0], [5, 6, 7], [7, 7, 7])
+    assert len(r) == 5 and r.total == 6
+    b = r.sample(np.random.default_rng(1), 20, her_ratio=1.0, uniform_per_goal=0)
+    for nodes in b.node:
+        assert 0 not in nodes  # the oldest transition is gone
+
+
+# ------------------------------------------------------------------ training
+def test_embedding_computed_once_per_goal_per_update(net):
+    tr = GNNHERTrainer(_tiny(steps=600, learning_starts=200, train_every=10_000))
+    tr.train()
+    before_m, before_t = tr.model.forward_count, tr.target.forward_count
+    tr._td_update()
+    assert tr.model.forward_count - before_m == tr.config.goals_per_batch
+    assert tr.target.forward_count - before_t == tr.config.goals_per_batch
+    # acting: one forward per distinct goal, then table lookups
+    pol = QTablePolicy(tr.model, tr.graph)
+    c0 = tr.model.forward_count
+    for _ in range(30):
+        pol.move(3, 11)
+    pol.move(5, 11)
+    assert tr.model.forward_count - c0 == 1
+
+
+def _random_walk_success(net, trips, seed=0):
+    rng = np.random.default_rng(seed)
+
+    def walk(o):
+        return int(rng.integers(net.degree[int(o[0])]))
+
+    return evaluate_policy(net, walk, trips, placement="se")["success_rate"]
+
+
+def test_tiny_training_beats_random_walk(net):
+    tr = GNNHERTrainer(_tiny(steps=6000, iterations=8, seed=0))
+    tr.train()
+    trips = make_eval_trips(net, tr.split, 60, seed=1)
+    row = evaluate_trainer(tr, trips)
+    rw = _random_walk_success(net, trips)
+    assert row["success_rate"] > rw + 0.2
+    assert row["n_trips"] == 60 and row["env_steps"] >= 6000
+
+
+def test_sv_training_is_bn_unaware_and_sl_learns_the_rule(net):
+    sv = GNNHERTrainer(_tiny(placement="sv", steps=1500))
+    envs = sv._make_envs()
+    assert type(envs[0]).__name__ == "TaxiRoutingEnv"  # no BN wrapper while training SV
+    sv.train()
+    assert len(sv.replay) > 0
+    sl = GNNHERTrainer(_tiny(placement="sl", steps=3000))
+    sl.train()
+    # P_psi must have learnt: pickup at the passenger, nothing while driving
+    env = make_env("sl", graph=net)
+    obs, _ = env.reset(seed=3)
+    u = env.unwrapped
+    q_row = np.zeros(net.max_degree)
+    assert sl.sl_action(obs, q_row) < net.max_degree  # not at the passenger: a move
+    trip = u._trip
+    obs, _ = env.reset(options={"trip": (trip.passenger, trip.passenger, trip.destination)})
+    assert sl.sl_action(obs, q_row) == u.PICKUP
+
+
+def test_checkpoint_resume_continues_exactly(tmp_path, net):
+    run = tmp_path / "run"
+    tr = GNNHERTrainer(_tiny(steps=1500), run_dir=run)
+    tr.train()
+    assert (run / CHECKPOINT).exists() and (run / "config.json").exists()
+    assert json.loads((run / "config.json").read_text())["steps"] == 1500
+    again = GNNHERTrainer(_tiny(steps=1500), run_dir=run)
+    assert again.env_steps == tr.env_steps and again.updates == tr.updates and again.replay.total == tr.replay.total
+    for a, b in zip(tr.model.parameters(), again.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert again.rng.random() == tr.rng.random()  # RNG state restored
+    again.train(2500)
+    assert again.env_steps >= 2500 and again.updates > tr.updates
+    with pytest.raises(GNNConfigError):
+        GNNHERTrainer(_tiny(steps=1500, hidden=8), run_dir=run)
+
+
+def test_trained_policy_drives_an_se_episode(net):
+    tr = GNNHERTrainer(_tiny(steps=500, learning_starts=10_000))
+    env = make_env("se", graph=net)
+    res = run_episode(env, tr.policy, seed=0)
+    assert res.steps >= 1
