@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Train + evaluate benchmark cells; the exact commands behind benchmarks/results/ENV.
+# Resumable: a finished cell is skipped, an interrupted one resumes from its checkpoint.
+# Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
+# Run dirs (with checkpoints) live in runs/ENV; result files are copied to benchmarks/results/ENV.
+# Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+ENV=$1; shift
+RES=benchmarks/results/$ENV
+for cell in "$@"; do
+  IFS=: read -r placement seed steps <<<"$cell"
+  run=runs/$ENV/$placement-s$seed
+  if [ -f "$run/meta.json" ] && grep -q '"finished": true' "$run/meta.json"; then
+    echo "[$(date +%T)] $cell already trained"
+  elif [ -f "$run/config.json" ]; then
+    echo "[$(date +%T)] $cell resuming"
+    $PY -m precondrl.cli train "$ENV" --placement "$placement" --seed "$seed" --steps "$steps" --out "$run" --resume --no-progress
+  else
+    echo "[$(date +%T)] $cell training"
+    # shellcheck disable=SC2086
+    $PY -m precondrl.cli train "$ENV" --placement "$placement" --seed "$seed" --steps "$steps" --out "$run" --no-progress ${TRAIN_ARGS:-}
+  fi
+  $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES}
+  if [ "$placement" = baseline ]; then  # SV is the baseline's weights under the verifier
+    $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement sv
+  fi
+  mkdir -p "$RES/$placement-s$seed"
+  cp "$run"/config.json "$run"/meta.json "$run"/metrics.jsonl "$run"/eval_*.json "$RES/$placement-s$seed/"
+  for t in "$run"/trace_*.jsonl; do gzip -c "$t" > "$RES/$placement-s$seed/$(basename "$t").gz"; done
+  echo "[$(date +%T)] $cell done"
+done
