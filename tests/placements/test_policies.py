@@ -1,10 +1,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from toys import PICKUP, KeyDoorLine, key_door_bn
 
 from precondrl import Enforcer, Observer, Verifier
 from precondrl.placements.policies import as_policy
-from toys import PICKUP, KeyDoorLine, key_door_bn
 
 
 def _episode(env, policy, seed=0):

@@ -31,7 +31,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from precondrl.core.errors import BNValidationError, CycleError, UnknownNameError
+from precondrl.core.errors import BNValidationError, CycleError, UnknownNameError, check_discrete_action
 from precondrl.core.rules import Rule, parse_rule
 
 __all__ = [
@@ -608,15 +608,7 @@ class PreconditionBN:
         Raises:
             InvalidActionError: not an int in ``[0, n_actions)``.
         """
-        from precondrl.core.errors import InvalidActionError
-
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            raise InvalidActionError(f"action {action!r} is not an integer action id") from None
-        if a != action or not 0 <= a < self.n_actions:
-            raise InvalidActionError(f"action {action!r} is out of range: valid ids are 0..{self.n_actions - 1}")
-        return a
+        return check_discrete_action(action, self.n_actions)
 
     # ---------------------------------------------------------------- drawing
     def to_dot(self) -> str:

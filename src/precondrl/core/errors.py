@@ -48,3 +48,17 @@ class CheckpointError(PrecondError, RuntimeError):
 
 class ObservationLayoutError(PrecondError, ValueError):
     """An observation does not have the layout a domain's BN expects."""
+
+
+def check_discrete_action(action: object, n: int, what: str = "action", hint: str = "") -> int:
+    """Return ``action`` as an int in ``[0, n)`` or raise :class:`InvalidActionError` naming it.
+
+    Accepts Python and numpy integers (and 0-d arrays); rejects floats that are not whole numbers.
+    """
+    try:
+        a = int(action)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise InvalidActionError(f"{what} {action!r} is not an integer action id{hint}") from None
+    if a != action or not 0 <= a < n:
+        raise InvalidActionError(f"{what} {action!r} is out of range: valid ids are 0..{n - 1}{hint}")
+    return a

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from precondrl.core.bn import Evaluation, PreconditionBN
-from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, InvalidActionError
+from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, check_discrete_action
 from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
 from precondrl.placements.gate import Decision, Gate
 
@@ -215,16 +215,8 @@ class Enforcer(Observer):
         self.action_space = gym.spaces.Discrete(len(self._nav))
 
     def policy_to_env(self, action: Any) -> int:
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            raise InvalidActionError(f"SE action {action!r} is not an integer navigation index") from None
-        if a != action or not 0 <= a < len(self._nav):
-            raise InvalidActionError(
-                f"SE action {action!r} is out of range: the policy chooses a navigation index 0..{len(self._nav) - 1} "
-                f"(env actions {list(self._nav)}); structural actions are fired by the BN"
-            )
-        return self._nav[a]
+        hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
+        return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", hint)]
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         return self._gate.decide(proposed, ev)

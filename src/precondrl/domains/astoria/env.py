@@ -52,7 +52,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from precondrl.core.errors import InvalidActionError
+from precondrl.core.errors import check_discrete_action
 from precondrl.domains.astoria.data import StreetNetwork, Trip, TripError, load_network, validate_graph
 
 __all__ = [
@@ -260,12 +260,7 @@ class TaxiRoutingEnv(gym.Env[np.ndarray, int]):
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._done:
             raise gym.error.ResetNeeded("the episode has ended (terminated or truncated); call reset()")
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            raise InvalidActionError(f"action {action!r} is not an integer action id") from None
-        if a != action or not 0 <= a < self.n_actions:
-            raise InvalidActionError(f"action {action!r} is out of range: valid ids are 0..{self.n_actions - 1}")
+        a = check_discrete_action(action, self.n_actions)
         self._t += 1
         reward = 0.0
         terminated = False
