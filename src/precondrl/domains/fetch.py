@@ -59,7 +59,7 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
-from precondrl.core.bn import Predicate, PreconditionBN, State, StructuralAction, Subgoal
+from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 from precondrl.core.errors import ObservationLayoutError
 from precondrl.placements.compound import SlotSpec
 
