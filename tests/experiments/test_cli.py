@@ -90,3 +90,13 @@ def test_overhead_bench_reports_a_ratio():
 
 def test_table_with_no_results_is_empty(tmp_path):
     assert collect_rows(ENV, tmp_path) == []
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    from precondrl.experiments.demo import demo
+
+    overrides = {"n_envs": 4, "n_steps": 128, "epochs": 1, "minibatches": 2, "hidden": 16, "rnd_hidden": 16}
+    res = demo(steps=512, episodes=3, out=str(tmp_path / "demo"), agent_overrides=overrides)
+    out = capsys.readouterr().out
+    assert set(res) == {"se", "random_se", "random_raw"} and "trace summary" in out and "bn.png" in out
+    assert (tmp_path / "demo" / "bn.png").exists() and (tmp_path / "demo" / "se-s0" / "trace_se.jsonl").exists()

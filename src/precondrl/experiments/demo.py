@@ -14,7 +14,8 @@ from precondrl.experiments.runs import EVAL_SEED, evaluate_run, run_episodes, tr
 ENV = "minigrid-om-1dlh"
 
 
-def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo") -> dict[str, float]:
+def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo",
+         agent_overrides: dict[str, object] | None = None) -> dict[str, float]:
     dom = get_domain(ENV)
     root = Path(out)
     run = root / "se-s0"
@@ -22,7 +23,7 @@ def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo") -> d
         shutil.rmtree(run)
     png = dom.make_bn().render(str(root / "bn.png"))
     print(f"[1/3] training SE (PPO+RND navigates, the BN fires structural actions) for {steps} steps ...")
-    train(ENV, "se", steps, 0, run, progress=True)
+    train(ENV, "se", steps, 0, run, progress=True, agent_overrides=agent_overrides)
     print(f"[2/3] evaluating on {episodes} fresh seeds ...")
     se = evaluate_run(run, episodes)
     rng = np.random.default_rng(0)
