@@ -62,15 +62,14 @@ def plot_route(run_dir: Path, *, trip_index: int = 0, n_eval: int = 5000, eval_s
     import matplotlib.pyplot as plt
 
     from precondrl.agents.gnn import CONFIG, GNNHERConfig, GNNHERTrainer
-    from precondrl.domains.astoria import dijkstra_trip_route, make_eval_trips, run_episode
-    from precondrl.domains.astoria import make_env
+    from precondrl.domains.astoria import dijkstra_trip_route, make_env, make_eval_trips, run_episode
 
     cfg = GNNHERConfig(**json.loads((run_dir / CONFIG).read_text()))
     trainer = GNNHERTrainer(cfg, run_dir=run_dir, resume=True)
     net = trainer.network
     trips = make_eval_trips(net, trainer.split, n_eval, seed=eval_seed)
     trip = trips[trip_index % len(trips)]
-    placement = "se" if cfg.placement == "sl" else cfg.placement
+    placement: Any = "se" if cfg.placement == "sl" else cfg.placement
     env = make_env(placement, graph=net, horizon=cfg.horizon, features=False)
     res = run_episode(env, trainer.policy, trip=trip)
     best = dijkstra_trip_route(net, trip)
@@ -84,7 +83,8 @@ def plot_route(run_dir: Path, *, trip_index: int = 0, n_eval: int = 5000, eval_s
             ax.plot([net.x[a], net.x[b]], [net.y[a], net.y[b]], color="0.8", lw=0.5, zorder=1)
         idx = [net.index(v) for v in route]
         ax.plot(net.x[idx], net.y[idx], color="tab:red", lw=2, zorder=2)
-        for node, mk, lab in ((trip.source, "o", "source"), (trip.passenger, "s", "passenger"), (trip.destination, "*", "destination")):
+        ends = ((trip.source, "o", "source"), (trip.passenger, "s", "passenger"), (trip.destination, "*", "destination"))
+        for node, mk, lab in ends:
             i = net.index(node)
             ax.scatter([net.x[i]], [net.y[i]], marker=mk, s=80, zorder=3, label=lab)
         ax.set_title(title, fontsize=9)
@@ -118,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     res.pop("_trainer", None)
     (out / "eval.json").write_text(json.dumps(res, indent=2, sort_keys=True))
-    for k in ("agent", "greedy", "dijkstra"):
+    for k in ("agent", "agent_eps0.05", "greedy", "dijkstra"):
         r = res[k]
-        print(f"{k:9s} success={r['success_rate']:.3f} dijkstra_match={r['dijkstra_match']:.3f} "
+        print(f"{k:13s} success={r['success_rate']:.3f} dijkstra_match={r['dijkstra_match']:.3f} "
               f"path_ratio={r['path_ratio']:.3f} spl={r['spl']:.3f} n={r['n_trips']}")
     return 0
 

@@ -85,6 +85,8 @@ def test_bad_inputs_raise(graph):
         GNNHERConfig(steps=0).validate()
     with pytest.raises(GNNConfigError):
         HERReplay(0, 10)
+    with pytest.raises(GNNConfigError):
+        QTablePolicy(m, graph, epsilon=1.5)
     r = HERReplay(10, 4)
     with pytest.raises(GNNConfigError):
         r.sample(np.random.default_rng(0), 2)

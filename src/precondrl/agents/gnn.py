@@ -24,7 +24,11 @@ Architecture (a recurrent, shared-weight message-passing net over the reversed s
 
 Training (:class:`GNNHERTrainer`): DQN with double-Q targets on (node, slot, next node, goal)
 transitions, reward ``-edge_length / cost_unit``, termination on reaching the goal, a hard-synced
-target network, epsilon-greedy exploration and a Huber loss. :class:`HERReplay` relabels with the
+target network, epsilon-greedy exploration and a Huber loss. ``n_envs`` envs step in lockstep;
+each acts greedily from its goal's cached Q table (one no-grad forward per goal), and the cache is
+refreshed every ``table_refresh`` env steps (a lagged actor). A gradient step runs every
+``train_every`` env steps on ``goals_per_batch`` goals: one online and one target forward per goal.
+:class:`HERReplay` relabels with the
 ``future`` strategy (an achieved node later in the same episode); relabelled goals are restricted
 to ``goal_pool`` (the training endpoints) so held-out endpoints never become training goals. Each
 goal in a minibatch is trained on its HER segment plus ``uniform_per_goal`` transitions drawn from
@@ -147,7 +151,10 @@ class GraphTensors:
         Raises:
             GNNConfigError: not 1-d, empty, or out of range.
         """
-        g = torch.as_tensor(np.asarray(goals), dtype=torch.long).reshape(-1) if not isinstance(goals, torch.Tensor) else goals.long().reshape(-1)
+        if isinstance(goals, torch.Tensor):
+            g = goals.long().reshape(-1)
+        else:
+            g = torch.as_tensor(np.asarray(goals), dtype=torch.long).reshape(-1)
         if g.numel() == 0:
             raise GNNConfigError("goals is empty; pass at least one goal node index")
         if int(g.min()) < 0 or int(g.max()) >= self.n_nodes:
@@ -204,7 +211,11 @@ class GoalGNN(nn.Module):
         nbr, mask = graph.nbr, graph.mask
         progress = (line[:, nbr] - line[:, :, None]) / torch.clamp(graph.cost[None], min=1e-3)  # (B, N, D)
         efeat = torch.cat(
-            [graph.cost[None, ..., None].expand(b, -1, -1, -1), graph.heading[None].expand(b, -1, -1, -1), progress[..., None].clamp(-1.5, 1.5)],
+            [
+                graph.cost[None, ..., None].expand(b, -1, -1, -1),
+                graph.heading[None].expand(b, -1, -1, -1),
+                progress[..., None].clamp(-1.5, 1.5),
+            ],
             dim=-1,
         )
         # once per forward; padded slots get a large negative bias so relu zeroes their messages
@@ -354,10 +365,22 @@ class QTablePolicy:
         model: the trained :class:`GoalGNN`.
         graph: the graph tensors.
         batch: goals per forward when precomputing.
+        epsilon: probability of a uniformly random valid slot instead of the greedy one (0: greedy;
+            0.05 is the classic DQN evaluation setting, which breaks deterministic cycles).
+        seed: seed of the epsilon draws.
+
+    Raises:
+        GNNConfigError: ``epsilon`` outside [0, 1].
     """
 
-    def __init__(self, model: GoalGNN, graph: GraphTensors, *, batch: int = 32) -> None:
+    def __init__(
+        self, model: GoalGNN, graph: GraphTensors, *, batch: int = 32, epsilon: float = 0.0, seed: int | None = 0
+    ) -> None:
+        if not 0.0 <= float(epsilon) <= 1.0:
+            raise GNNConfigError(f"epsilon must be in [0, 1], got {epsilon!r}")
         self.model, self.graph, self.batch = model, graph, int(batch)
+        self.epsilon = float(epsilon)
+        self.rng = np.random.default_rng(seed)
         self._tables: dict[int, np.ndarray] = {}
 
     def precompute(self, goals: Sequence[int]) -> None:
@@ -381,8 +404,11 @@ class QTablePolicy:
         self._tables.clear()
 
     def move(self, here: int, goal: int) -> int:
-        """Greedy slot from node ``here`` towards ``goal``."""
-        return int(np.argmax(self.table(goal)[int(here)]))
+        """Slot from node ``here`` towards ``goal`` (greedy, or random with probability ``epsilon``)."""
+        row = self.table(goal)[int(here)]
+        if self.epsilon > 0.0 and self.rng.random() < self.epsilon:
+            return int(self.rng.choice(np.flatnonzero(np.isfinite(row))))
+        return int(np.argmax(row))
 
     def __call__(self, obs: np.ndarray) -> int:
         from precondrl.domains.astoria.bn import target_node
@@ -436,7 +462,8 @@ class GNNHERConfig:
         """Raises: GNNConfigError: an out-of-range value."""
         if self.placement not in ("se", "sv", "sl"):
             raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
-        for name in ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every"):
+        ints = ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every")
+        for name in ints:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise GNNConfigError(f"{name} must be a positive int, got {v!r}")
@@ -467,7 +494,14 @@ class GNNHERTrainer:
         GNNConfigError: a bad config, or a checkpoint whose config differs in a training-relevant field.
     """
 
-    def __init__(self, config: GNNHERConfig, *, network: Any = None, run_dir: str | os.PathLike[str] | None = None, resume: bool = True) -> None:
+    def __init__(
+        self,
+        config: GNNHERConfig,
+        *,
+        network: Any = None,
+        run_dir: str | os.PathLike[str] | None = None,
+        resume: bool = True,
+    ) -> None:
         from precondrl.domains.astoria import load_network, make_bn, split_nodes, train_trip_sampler
 
         config.validate()
@@ -521,7 +555,7 @@ class GNNHERTrainer:
         from precondrl.domains.astoria import make_env
 
         c = self.config
-        kind = {"se": "se", "sv": "raw", "sl": "sl"}[c.placement]
+        kind: Any = {"se": "se", "sv": "raw", "sl": "sl"}[c.placement]  # SV trains BN-unaware on the raw env
         seeds = self.rng.integers(2**31 - 1, size=c.n_envs)
         return [make_env(kind, graph=self.network, trips=self.sampler, horizon=c.horizon, seed=int(s)) for s in seeds]
 
@@ -656,7 +690,7 @@ class GNNHERTrainer:
                 if len(self.replay) >= c.learning_starts:
                     for _ in range(c.updates_per_train):
                         losses.append(self._td_update())
-                    self.policy.clear()
+                    # acting tables are refreshed every table_refresh steps (a lagged actor, as in DQN)
             if self.env_steps >= next_log:
                 next_log += c.log_every
                 self._log(losses, time.time() - t0)
@@ -735,7 +769,8 @@ class GNNHERTrainer:
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         cnt = state["counters"]
-        self.env_steps, self.updates, self.episodes, self.wall_s = int(cnt["env_steps"]), int(cnt["updates"]), int(cnt["episodes"]), float(cnt["wall_s"])
+        self.env_steps, self.updates = int(cnt["env_steps"]), int(cnt["updates"])
+        self.episodes, self.wall_s = int(cnt["episodes"]), float(cnt["wall_s"])
         self.successes = list(state["successes"])
         if self.p_head is not None and "p_head" in state:
             self.p_head.load_state_dict(state["p_head"])

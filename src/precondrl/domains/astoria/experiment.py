@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, QTablePolicy
+from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer
 from precondrl.domains.astoria.baselines import GreedyPolicy, ShortestPathPolicy, run_episode
 from precondrl.domains.astoria.data import Trip, make_eval_trips
 from precondrl.domains.astoria.metrics import summarize
@@ -63,7 +63,8 @@ def evaluate_policy(
 
     if placement not in ("se", "sv"):
         raise GNNConfigError(f"evaluate_policy handles 'se' and 'sv', got {placement!r}")
-    env = make_env(placement, graph=network, trips=list(trips), horizon=horizon, features=False)
+    kind: Any = placement
+    env = make_env(kind, graph=network, trips=list(trips), horizon=horizon, features=False)
     t0 = time.time()
     res = []
     for trip in trips:
@@ -85,7 +86,10 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int) ->
         while not done:
             o = obs["obs"]
             row = pol.table(int(target_node(o)))[int(o[0])]
-            obs, _, term, trunc, info = env.step(trainer.sl_action(obs, row))
+            a = trainer.sl_action(obs, row)
+            if pol.epsilon > 0.0 and pol.rng.random() < pol.epsilon:
+                a = int(pol.rng.choice(np.flatnonzero(np.isfinite(row))))  # a random move
+            obs, _, term, trunc, info = env.step(a)
             done = term or trunc
         counts = info["precond"]["episode"]
         illegal += int(counts.get("illegal", 0))
@@ -94,11 +98,17 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int) ->
     return _row(res, extra={"illegal_firings": illegal, "legal_firings": fired})
 
 
-def evaluate_trainer(trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement: str | None = None) -> dict[str, Any]:
-    """Evaluate a trained :class:`GNNHERTrainer` greedily on ``trips`` (its own placement by default)."""
+def evaluate_trainer(
+    trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement: str | None = None, epsilon: float = 0.0, seed: int = 0
+) -> dict[str, Any]:
+    """Evaluate a trained :class:`GNNHERTrainer` on ``trips`` (its own placement by default).
+
+    ``epsilon`` > 0 takes a random valid move with that probability (seeded by ``seed``); 0 is greedy.
+    """
     p = trainer.config.placement if placement is None else placement
     pol = trainer.policy
     pol.clear()
+    pol.epsilon, pol.rng = float(epsilon), np.random.default_rng(seed)
     goals = {trainer.network.index(t.passenger) for t in trips} | {trainer.network.index(t.destination) for t in trips}
     t0 = time.time()
     pol.precompute(sorted(goals))  # one GNN forward per distinct goal
@@ -106,6 +116,8 @@ def evaluate_trainer(trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement
         row = _evaluate_sl(trainer, trips, trainer.config.horizon)
     else:
         row = evaluate_policy(trainer.network, pol, trips, placement=p, horizon=trainer.config.horizon)
+    pol.epsilon = 0.0
+    row["eval_epsilon"] = float(epsilon)
     row["eval_wall_s"] = time.time() - t0
     row["env_steps"] = trainer.env_steps
     row["wall_s"] = trainer.wall_s
@@ -149,7 +161,8 @@ def run_experiment(
         **overrides: config fields to change.
 
     Returns:
-        ``{"placement", "graph", "seed", "agent": row, "greedy": row, "dijkstra": row}``; a row has
+        ``{"placement", "graph", "seed", "agent": row, "agent_eps0.05": row, "greedy": row, "dijkstra": row}``
+        (``agent``: greedy; ``agent_eps0.05``: 5 % random moves, the DQN evaluation protocol); a row has
         success_rate, dijkstra_match, path_ratio, path_ratio_median, spl, n_trips, env_steps, wall_s.
 
     Raises:
@@ -167,7 +180,13 @@ def run_experiment(
     if trainer.env_steps < cfg.steps:
         trainer.train()
     trips = make_eval_trips(trainer.network, trainer.split, n_eval, seed=eval_seed)
-    out: dict[str, Any] = {"placement": placement, "graph": graph, "seed": int(seed), "agent": evaluate_trainer(trainer, trips)}
+    out: dict[str, Any] = {
+        "placement": placement,
+        "graph": graph,
+        "seed": int(seed),
+        "agent": evaluate_trainer(trainer, trips),
+        "agent_eps0.05": evaluate_trainer(trainer, trips, epsilon=0.05),
+    }
     if references:
         out.update(reference_rows(trainer.network, trips, horizon=cfg.horizon))
     out["_trainer"] = trainer
