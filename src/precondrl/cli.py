@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("env")
     pl.add_argument("--results", default="benchmarks/results")
     pl.add_argument("--out", default=None, help="PNG path (default benchmarks/results/ENV/curves.png)")
+    pl.add_argument("--run", default=None, help="astoria-taxi: the trained run whose route is drawn")
+    pl.add_argument("--trip", type=int, default=0, help="astoria-taxi: index of the held-out trip")
 
     g = sub.add_parser("bn", help="draw the domain's precondition BN")
     g.add_argument("env")
@@ -124,6 +126,18 @@ def _cmd_table(a: argparse.Namespace) -> None:
 
 def _cmd_plot(a: argparse.Namespace) -> None:
     from precondrl.experiments.tables import collect_curves, plot_curves
+
+    if a.env == "astoria-taxi":  # the street network with the agent's route beside the Dijkstra route
+        from pathlib import Path
+
+        from precondrl.domains.astoria.plot import plot_route
+
+        if a.run is None:
+            raise PrecondError("plot astoria-taxi draws a trained run's route: pass --run RUN_DIR")
+        run = Path(a.run)
+        out = plot_route(run / "agent", trip_index=a.trip, path=Path(a.out) if a.out else run / "route.png")
+        print(f"route drawn to {out}")
+        return
 
     curves = collect_curves(a.env, a.results)
     if not curves:

@@ -20,8 +20,6 @@ def test_unknown_env_id_is_a_clear_error(capsys):
     assert main(["table", "atari-pong"]) == 2
     err = capsys.readouterr().err
     assert "unknown ENV 'atari-pong'" in err and "minigrid-om-1dlh" in err
-    assert main(["bn", "astoria-taxi"]) == 2
-    assert "planned" in capsys.readouterr().err
 
 
 def test_bn_command_draws(tmp_path, capsys):
@@ -100,3 +98,19 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     out = capsys.readouterr().out
     assert set(res) == {"se", "random_se", "random_raw"} and "trace summary" in out and "bn.png" in out
     assert (tmp_path / "demo" / "bn.png").exists() and (tmp_path / "demo" / "se-s0" / "trace_se.jsonl").exists()
+
+
+def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
+    run = tmp_path / "results" / "astoria-taxi" / "se-s0"
+    assert main(["train", "astoria-taxi", "--placement", "se", "--steps", "1500", "--out", str(run), "--no-progress",
+                 "--set", 'graph="astoria-zone7"', "learning_starts=500", "log_every=500"]) == 0
+    assert main(["eval", str(run), "--episodes", "20"]) == 0
+    assert {p.name for p in run.glob("eval_*.json")} == {"eval_se.json", "eval_greedy.json", "eval_dijkstra.json"}
+    capsys.readouterr()
+    assert main(["table", "astoria-taxi", "--json", "--results", str(tmp_path / "results")]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    assert set(rows) == {"se", "greedy", "dijkstra"} and rows["dijkstra"]["spl"] == 1.0
+    assert {"dijkstra_match", "path_ratio", "spl"} <= set(rows["se"])
+    assert main(["plot", "astoria-taxi", "--run", str(run), "--out", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 1000
+    assert main(["train", "astoria-taxi", "--placement", "greedy", "--out", str(tmp_path / "g"), "--no-progress"]) == 2

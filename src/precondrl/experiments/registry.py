@@ -13,7 +13,7 @@ from precondrl.core.errors import UnknownEnvError
 
 __all__ = ["DOMAINS", "PLACEMENTS", "Domain", "get_domain"]
 
-PLACEMENTS = ("baseline", "sv", "se", "sl", "maskable_ppo")
+PLACEMENTS = ("baseline", "sv", "se", "sl", "maskable_ppo", "greedy", "dijkstra")
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,25 @@ def _fetch() -> Domain:
                   eval_episodes=100, policy_label="SAC + HER")
 
 
-_FACTORIES: dict[str, Callable[[], Domain]] = {"minigrid-om-1dlh": _minigrid, "fetch-pick-place": _fetch}
-_PLANNED = {"astoria-taxi": "issue 4"}
+def _astoria() -> Domain:
+    from precondrl.domains import astoria
+
+    nan = float("nan")
+    paper = {
+        "sv": {"env_steps": 1e6, "success_mean": 0.708, "success_std": 0.022, "norm_return": nan,
+               "path_ratio": 1.03, "spl": 0.68, "dijkstra_match": 0.764},
+        "se": {"env_steps": 1e6, "success_mean": 0.684, "success_std": 0.044, "norm_return": nan,
+               "path_ratio": 1.03, "spl": 0.68, "dijkstra_match": 0.764},
+        "sl": {"env_steps": 6e6, "success_mean": 0.640, "success_std": 0.021, "norm_return": nan},
+    }
+    return Domain("astoria-taxi", "precondrl/TaxiRouting-Astoria", astoria.make_env, astoria.make_bn, 200, paper,
+                  agent="gnn_her", eval_episodes=5000, policy_label="GNN + HER")
+
+
+_FACTORIES: dict[str, Callable[[], Domain]] = {
+    "minigrid-om-1dlh": _minigrid, "fetch-pick-place": _fetch, "astoria-taxi": _astoria,
+}
+_PLANNED: dict[str, str] = {}
 DOMAINS = tuple(_FACTORIES)
 
 

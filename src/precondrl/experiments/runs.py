@@ -62,9 +62,17 @@ def _sl_spec(bn: Any) -> Any:
     return SLSpec(bn, tail=bn.feature_dim + bn.n_subgoals + 1)
 
 
-def _train_placement(placement: str) -> str:
-    # SV trains BN-unaware (exactly the baseline) and is applied at inference only
-    return "baseline" if placement == "sv" else placement
+def _train_placement(placement: str, agent: str = "ppo_rnd") -> str:
+    # SV trains BN-unaware (exactly the baseline) and is applied at inference only; the taxi
+    # trainer has its own BN-unaware SV mode (single legs, no gate)
+    return "baseline" if placement == "sv" and agent != "gnn_her" else placement
+
+
+def _gnn_trainer(run: Path, config: dict[str, Any]) -> Any:
+    from precondrl.agents.gnn import GNNHERConfig, GNNHERTrainer
+
+    cfg = GNNHERConfig(**{**config["agent_config"], "placement": config["placement"]})
+    return GNNHERTrainer(cfg, run_dir=run / "agent")
 
 
 def _build_sac(config: dict[str, Any]) -> Any:
@@ -109,6 +117,14 @@ def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> A
 
 
 def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) -> dict[str, Any]:
+    if agent == "gnn_her":
+        from precondrl.agents.gnn import GNNHERConfig
+
+        fields = GNNHERConfig.__dataclass_fields__
+        bad = [k for k in overrides if k not in fields or k in ("placement", "seed", "steps")]
+        if bad:
+            raise PrecondError(f"bad --set override {bad}; GNNHERConfig fields are: {', '.join(fields)}")
+        return asdict(GNNHERConfig(steps=steps, seed=seed, **overrides))
     if agent == "sac_her":
         from precondrl.agents.sac_her import SACHERConfig
 
@@ -159,14 +175,29 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
     meta.setdefault("sessions", []).append({"git_commit": _git_commit(), "versions": _versions(),
                                             "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": resume})
     meta_path.write_text(json.dumps(meta, indent=2))
-    agent = _build_agent(config)
+    if placement in ("greedy", "dijkstra"):
+        raise PrecondError(f"{placement!r} is a reference row: it is not trained; `precondrl eval` of any taxi run "
+                           "writes it beside the agent's row")
     session = meta["sessions"][-1]
     session["raw_env_steps_per_s_before"] = raw_env_rate(env_id)
     t0 = time.perf_counter()
+    if dom.agent == "gnn_her":
+        trainer = _gnn_trainer(run, config)
+        step0 = trainer.env_steps
+        trainer.train()
+        rows = [{"global_step": step0}, {"global_step": trainer.env_steps}] if trainer.env_steps > step0 else []
+        return _finish(run, meta, session, env_id, rows, t0)
+    agent = _build_agent(config)
     if config["placement"] == "maskable_ppo":
         rows = agent.learn(int(config["steps"]), run, resume=resume, progress=progress)
     else:
         rows = agent.learn(run, resume=resume, progress=progress)
+    return _finish(run, meta, session, env_id, rows, t0)
+
+
+def _finish(run: Path, meta: dict[str, Any], session: dict[str, Any], env_id: str, rows: list[dict[str, Any]],
+            t0: float) -> Path:
+    """Record wall time, env steps, training steps/s beside the raw env's, and mark the run finished."""
     wall = time.perf_counter() - t0
     session["raw_env_steps_per_s_after"] = raw_env_rate(env_id)
     trained = (rows[-1]["global_step"] - (rows[0]["global_step"] - _rows_step(rows))) if rows else 0
@@ -174,7 +205,7 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
     raw = 0.5 * (session["raw_env_steps_per_s_before"] + session["raw_env_steps_per_s_after"])
     session["train_to_raw_ratio"] = round(session["train_steps_per_s"] / raw, 3)
     meta["finished"] = True
-    meta_path.write_text(json.dumps(meta, indent=2))
+    (run / "meta.json").write_text(json.dumps(meta, indent=2))
     return run
 
 
@@ -280,6 +311,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     config = json.loads(cfg_path.read_text())
     placement = placement or config["placement"]
     _check_placement(placement)
+    if config.get("agent") == "gnn_her":
+        return _evaluate_taxi(run, config, placement, episodes or 5000, seed)
     trained = _train_placement(config["placement"])
     if placement == "sv" and trained != "baseline":
         raise PrecondError(f"SV is evaluated on a BN-unaware (baseline) policy; {str(run)!r} trained {trained!r}")
@@ -305,6 +338,30 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
                 "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
     (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
     return res
+
+
+def _evaluate_taxi(run: Path, config: dict[str, Any], placement: str, episodes: int, seed: int) -> dict[str, Any]:
+    """The taxi agent on ``episodes`` held-out trips, plus the greedy and Dijkstra rows on the same trips."""
+    from precondrl.domains.astoria import make_eval_trips
+    from precondrl.domains.astoria.experiment import evaluate_trainer, reference_rows
+
+    if placement != config["placement"]:
+        raise PrecondError(f"taxi run {str(run)!r} trained {config['placement']!r}; evaluate it as that")
+    t0 = time.perf_counter()
+    trainer = _gnn_trainer(run, config)
+    trips = make_eval_trips(trainer.network, trainer.split, episodes, seed=seed)
+    rows = {placement: evaluate_trainer(trainer, trips), **reference_rows(trainer.network, trips,
+                                                                           horizon=trainer.config.horizon)}
+    out = {}
+    for name, row in rows.items():
+        res = {**row, "placement": name, "run_placement": config["placement"], "env_id": config["env_id"],
+               "seed": config["seed"], "env_steps": trainer.env_steps if name == placement else 0,
+               "eval_seed": seed, "episodes": row["n_trips"], "norm_return": None,
+               "trace_counts": {"illegal": int(row.get("illegal_firings", 0))},
+               "wall_s": round(time.perf_counter() - t0, 1)}
+        (run / f"eval_{name}.json").write_text(json.dumps(res, indent=1))
+        out[name] = res
+    return out[placement]
 
 
 def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes: int, seed: int, tracer: Any,

@@ -27,6 +27,7 @@ METHOD_LABELS = {
 def _label(env_id: str, method: str) -> str:
     return METHOD_LABELS.get(method, method).format(pi=get_domain(env_id).policy_label)
 _ORDER = list(METHOD_LABELS)
+ROUTE_KEYS = ("dijkstra_match", "path_ratio", "spl")
 
 
 def _eval_files(root: Path, env_id: str) -> list[Path]:
@@ -68,6 +69,9 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
         })
         if speed:
             rows[-1].update({k: speed.get(method, {}).get(k) for k in ("steps_to_80pct", "speedup")})
+        for k in ROUTE_KEYS:  # taxi routing: route quality beside success
+            if all(k in r for r in res):
+                rows[-1][k] = float(np.nanmean([np.nan if r[k] is None else r[k] for r in res]))
     return rows
 
 
@@ -163,9 +167,12 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     """Our rows beside the paper's, as a plain-text table."""
     paper = get_domain(env_id).paper
     extra = any("speedup" in r for r in rows)
+    route = any("spl" in r for r in rows)
     head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'Norm.ret':>8} {'seeds':>5}"
     if extra:
         head += f" {'to 80%':>7} {'speedup':>7}"
+    if route:
+        head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
     head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
     lines = [f"{env_id}: ours (left) vs the paper (right)", head, "-" * len(head)]
 
@@ -184,9 +191,12 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         if extra:
             to80 = r.get("steps_to_80pct")
             line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
+        if route:
+            line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
+                     f" {_num(r.get('spl'), '.3f'):>5}")
         lines.append(line + paper_cols(r["method"]))
     for m in paper:
         if m not in seen:
-            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + (" " * 16 if extra else "")
-                         + paper_cols(m))
+            pad = (16 if extra else 0) + (28 if route else 0)
+            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * pad + paper_cols(m))
     return "\n".join(lines)
