@@ -170,6 +170,7 @@ class SubgoalTracker:
         shape = (n_subgoals,) if n_envs is None else (n_envs, n_subgoals)
         self.latched = np.zeros(shape, dtype=bool)
         self._zero = self.latched.copy()
+        self.key = self.latched.tobytes()  # the latches as a memo key (single env); kept in step by the BN
 
     def reset(self, index: int | np.ndarray | None = None) -> None:
         """Forget every latch (or those of the envs in ``index``)."""
@@ -177,6 +178,7 @@ class SubgoalTracker:
             self.latched = self._zero.copy()
         else:
             self.latched[index] = False
+        self.key = self.latched.tobytes()
 
 
 @dataclass(frozen=True)
@@ -271,7 +273,7 @@ class PreconditionBN:
         self._base_mask[list(self.navigation)] = True
         self._mask_cache: dict[int, np.ndarray] = {}
         self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int]] = {}
-        self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None]] = {}
+        self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
 
     # ---------------------------------------------------------------- validation
     def _check_names(self) -> None:
@@ -497,10 +499,14 @@ class PreconditionBN:
             env: the env, needed only by states with ``source="env"``.
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
-        vals = self._state_values(obs, env)
+        vals = [f(obs) for f in self._state_fns] if not self._has_env_states else self._state_values(obs, env)
         try:
-            key = tuple(v.tobytes() if isinstance(v, np.ndarray | np.generic) else v for v in vals)
-            key += (None if tracker is None else tracker.latched.tobytes(),)
+            try:  # the hot path: numpy states (arrays and scalars) keyed by their bytes
+                parts = [v.tobytes() for v in vals]
+            except AttributeError:
+                parts = [v.tobytes() if isinstance(v, np.ndarray | np.generic) else v for v in vals]
+            parts.append(None if tracker is None else tracker.key)
+            key: tuple[Any, ...] | None = tuple(parts)
             hit = self._full_cache.get(key)
         except TypeError:  # unhashable state values: evaluate without memoisation
             key, hit = None, None
@@ -508,13 +514,15 @@ class PreconditionBN:
             hit = self._evaluate_uncached(vals, tracker)
             if key is not None and len(self._full_cache) < 65536:
                 self._full_cache[key] = hit
-        ev, new_latched = hit
+        ev, new_latched, new_key = hit
         if tracker is not None:
             # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
             tracker.latched = new_latched  # type: ignore[assignment]
+            tracker.key = new_key
         return ev
 
-    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[Evaluation, np.ndarray | None]:
+    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[
+            Evaluation, np.ndarray | None, bytes | None]:
         pbits = tuple(
             bool(pr.fn(*[vals[i] for i in idx])) for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
         )
@@ -524,7 +532,8 @@ class PreconditionBN:
         if latched is not None:
             new_latched = latched | (sub & self._latch)
             new_latched.flags.writeable = False
-        return Evaluation(pred, sub, legal, g, key, self), new_latched
+        return Evaluation(pred, sub, legal, g, key, self), new_latched, (
+            None if new_latched is None else new_latched.tobytes())
 
     def evaluate_batch(
         self, obs: Any, *, tracker: SubgoalTracker | None = None, n: int | None = None
