@@ -332,8 +332,10 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     else:
         res = _evaluate_discrete(agent, config, dom, env_placement, episodes, seed, tracer, deterministic)
     tracer.close()
+    steps = getattr(agent, "global_step", None)  # the checkpoint's own step count when the agent keeps one
     res.update({"placement": placement, "run_placement": config["placement"], "env_id": config["env_id"],
-                "seed": config["seed"], "env_steps": _trained_steps(run, config), "eval_seed": seed,
+                "seed": config["seed"], "env_steps": int(steps) if steps else _trained_steps(run, config),
+                "eval_seed": seed,
                 "max_steps": config["max_steps"], "t_max": dom.t_max, "deterministic": deterministic,
                 "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
     (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
