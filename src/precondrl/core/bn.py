@@ -506,8 +506,9 @@ class PreconditionBN:
             except AttributeError:
                 parts = [v.tobytes() if isinstance(v, np.ndarray | np.generic) else v for v in vals]
             parts.append(None if tracker is None else tracker.key)
-            key: tuple[Any, ...] | None = tuple(parts)
-            hit = self._full_cache.get(key)
+            full_key = tuple(parts)
+            key: tuple[Any, ...] | None = full_key
+            hit = self._full_cache.get(full_key)
         except TypeError:  # unhashable state values: evaluate without memoisation
             key, hit = None, None
         if hit is None:
@@ -518,7 +519,7 @@ class PreconditionBN:
         if tracker is not None:
             # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
             tracker.latched = new_latched  # type: ignore[assignment]
-            tracker.key = new_key
+            tracker.key = new_key  # type: ignore[assignment]  # not None whenever a tracker was passed
         return ev
 
     def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[

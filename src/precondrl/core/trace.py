@@ -25,7 +25,8 @@ class TraceEvent:
 
     Attributes:
         step: step index within the episode (0-based, the step this action was taken at).
-        episode: episode index of this wrapper.
+        episode: episode index of this wrapper (several wrappers may share one tracer: use
+            ``reset_seed`` to tell their episodes apart).
         placement: ``"sv"``, ``"se"`` or ``"sl"``.
         kind: one of :data:`EVENT_KINDS`.
         policy_action: what the policy proposed (env action id).
@@ -36,6 +37,7 @@ class TraceEvent:
         values: predicate and subgoal values the decision was made on.
         active_subgoal: g* at decision time.
         blocked: the policy's illegal structural proposal, when the gate blocked it.
+        reset_seed: the seed of the episode's ``reset`` (None if it was unseeded).
     """
 
     step: int
@@ -50,6 +52,7 @@ class TraceEvent:
     values: dict[str, bool]
     active_subgoal: str | None
     blocked: tuple[str, ...] = ()
+    reset_seed: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

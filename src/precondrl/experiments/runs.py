@@ -394,9 +394,12 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
             return agent.act(obs, masks, deterministic=deterministic)
         return agent.act(obs, masks, deterministic=deterministic, rng=gen)
 
+    # SV hands the policy the BN's legal set, so a blocked proposal falls back to the policy's own best
+    # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
+    # Verifier still auto-fires a unique legal structural action and checks every action it passes.
+    masks = placement == "sv" or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
     return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer),
-                        policy, episodes, seed, t_max=dom.t_max,
-                        use_masks=config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked")))
+                        policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
 
 
 def _trained_steps(run: Path, config: dict[str, Any]) -> int:

@@ -134,6 +134,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         self._ev: Evaluation | None = None
         self._step, self._episode = 0, -1
         self._firing = False
+        self._reset_seed: int | None = None
         self._full_dim = int(space.shape[0])
         self.episode_counts = EpisodeCounts()
 
@@ -158,6 +159,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
+        self._reset_seed = seed
         self._tracker.reset()
         self.gate.reset()
         self._firing = False
@@ -195,7 +197,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
             executed_action=executed.astype(float).round(4).tolist(), structural=(self.slot.structural,),
             legal=None if kind == "blocked" else allowed, rules={self.slot.structural: self.gate.rule_text},
             values=ev.values(), active_subgoal=ev.active_subgoal_name,
-            blocked=(self.slot.structural,) if kind == "blocked" else (),
+            blocked=(self.slot.structural,) if kind == "blocked" else (), reset_seed=self._reset_seed,
         )
         if self.tracer is not None:
             self.tracer.record(event)

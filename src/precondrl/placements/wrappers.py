@@ -66,6 +66,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._ev: Evaluation | None = None
         self._step = 0
         self._episode = -1
+        self._reset_seed: int | None = None
         self.episode_counts = EpisodeCounts()
         self._info_cache: dict[int, dict[str, Any]] = {}
 
@@ -89,14 +90,17 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         """The executed action and what happened; the Observer never changes the action."""
         if proposed in self.bn.structural_ids:
-            legal = bool(ev.action_mask[proposed])
-            names = tuple(sa.name for sa in self.bn.structural if sa.action == proposed)
-            return Decision(proposed, "fired" if legal else "illegal", names, legal)
+            same = [(sa.name, bool(ok)) for sa, ok in zip(self.bn.structural, ev.legal, strict=True) if sa.action == proposed]
+            legal = tuple(n for n, ok in same if ok)
+            if legal:  # the rule(s) that allowed it
+                return Decision(proposed, "fired", legal, True)
+            return Decision(proposed, "illegal", tuple(n for n, _ in same), False)
         return Decision(proposed, None, (), None)
 
     # -- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
+        self._reset_seed = seed
         self._tracker.reset()
         self._step = 0
         self._episode += 1
@@ -157,6 +161,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             values=ev.values(),
             active_subgoal=ev.active_subgoal_name,
             blocked=d.blocked,
+            reset_seed=self._reset_seed,
         )
         if self.tracer is not None:
             self.tracer.record(event)
@@ -168,6 +173,13 @@ class Verifier(Observer):
 
     Wrap the env of an already-trained, BN-unaware policy for evaluation. With two or more legal
     structural actions nothing is auto-fired and the trace records ``"ambiguous"``.
+
+    A blocked proposal is replaced by ``bn.noop_action``. A policy that can take a mask should get
+    ``action_masks()`` (``as_policy`` passes it to MaskablePPO-style ``predict``; precondrl's
+    agents take ``masks=``): it then never proposes an illegal structural action and falls back
+    to its own best legal action. Without the mask a memoryless policy facing the same
+    observation may re-propose the blocked action again and again (the no-op leaves the state
+    unchanged); the trace's ``blocked`` count shows it.
 
     Raises:
         BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
