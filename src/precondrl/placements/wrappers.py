@@ -79,8 +79,12 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         return self._ev
 
     def action_masks(self) -> np.ndarray:
-        """Legal env actions now (navigation always, structural iff its rule holds, inert never)."""
-        return self.evaluation.action_mask
+        """Legal env actions now (navigation always, structural iff its rule holds, inert never).
+
+        A fresh writable copy (consumers such as sb3-contrib turn it into a tensor); the cached
+        read-only array is ``info["action_mask"]``.
+        """
+        return self.evaluation.action_mask.copy()
 
     # -- hooks for subclasses
     def policy_to_env(self, action: Any) -> int:

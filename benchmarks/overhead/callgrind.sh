@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# BN overhead as instruction counts (valgrind callgrind): deterministic, unaffected by other load.
+# SE runs a seeded random navigation sequence; raw replays exactly the actions SE executed (same resets).
+# Per-step cost = (Ir at N steps - Ir at 0 steps) / N, so interpreter start-up cancels out.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${PY:-.venv/bin/python}
+N=${N:-3000}
+$PY benchmarks/overhead/plan.py
+declare -A ir
+for mode in raw se; do
+  for n in 0 "$N"; do
+    valgrind --tool=callgrind --callgrind-out-file=/tmp/cg_${mode}_${n}.out $PY benchmarks/overhead/replay.py $mode $n >/dev/null 2>&1
+    ir[$mode$n]=$(grep -h '^summary:' /tmp/cg_${mode}_${n}.out | awk '{print $2}')
+  done
+done
+python3 - "${ir[raw0]}" "${ir[raw$N]}" "${ir[se0]}" "${ir[se$N]}" "$N" <<'PY'
+import json, sys
+r0, rn, s0, sn, n = map(int, sys.argv[1:])
+raw, se = (rn - r0) / n, (sn - s0) / n
+print(json.dumps({"instructions_per_step_raw": round(raw), "instructions_per_step_se": round(se),
+                  "ratio_raw_over_se": round(raw / se, 4), "steps": n}))
+PY
