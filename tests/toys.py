@@ -95,3 +95,35 @@ class BitsEnv(gym.Env[np.ndarray, int]):
         self.t += 1
         self.obs = self.np_random.integers(0, 2, self.n_bits).astype(np.int8)
         return self.obs.copy(), 0.0, False, self.t >= self.horizon, {}
+
+
+def random_episodes(env: gym.Env, n_actions: int, episodes: int, seed: int = 0, first_seed: int = 0) -> list[float]:
+    """Run uniformly random episodes (reset seeds first_seed, first_seed + 1, ...; actions from ``seed``).
+
+    Returns each episode's final reward; the env is left at the last episode's end.
+    """
+    rng = np.random.default_rng(seed)
+    finals = []
+    for ep in range(episodes):
+        env.reset(seed=first_seed + ep)
+        done, r = False, 0.0
+        while not done:
+            _, r, te, tr, _ = env.step(int(rng.integers(n_actions)))
+            done = te or tr
+        finals.append(float(r))
+    return finals
+
+
+def assert_replay_legal(bn: PreconditionBN, log: list[tuple[Any, int]], starts: set[int]) -> int:
+    """Re-evaluate the BN (own tracker) on each observation an action was taken on; every structural
+    action the env received must have been legal. Returns how many structural actions were checked."""
+    tracker = bn.new_tracker()
+    checked = 0
+    for t, (obs, a) in enumerate(log):
+        if t in starts:
+            tracker.reset()
+        ev = bn.evaluate(obs, tracker=tracker)
+        if a in bn.structural_ids:
+            checked += 1
+            assert ev.action_mask[a], f"illegal structural action {a} executed at step {t}: {ev.values()}"
+    return checked

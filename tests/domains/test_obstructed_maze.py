@@ -6,6 +6,7 @@ import pytest
 
 pytest.importorskip("minigrid")
 from minigrid.core.world_object import Ball, Box, Door, Key
+from toys import assert_replay_legal, random_episodes
 
 from precondrl import Enforcer, MemoryTracer, Observer, Verifier
 from precondrl.domains.obstructed_maze import ENV_ID, make_bn, make_env
@@ -119,14 +120,9 @@ def test_rules_are_sound_against_the_real_env():
 
 
 def _stages(env, n_actions, episodes=60):
-    rng = np.random.default_rng(0)
     total = 0
-    for ep in range(episodes):
-        env.reset(seed=ep)
-        done = False
-        while not done:
-            _, _, te, tr, _ = env.step(int(rng.integers(n_actions)))
-            done = te or tr
+    for ep in range(episodes):  # one episode at a time, to read each one's completed stages
+        random_episodes(env, n_actions, 1, seed=ep, first_seed=ep)
         total += int(env.get_wrapper_attr("evaluation").subgoals.sum())
     return total / episodes
 
@@ -150,16 +146,7 @@ def test_no_illegal_structural_action_on_real_rollouts(placement):
         while not done:
             _, _, te, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
             done = te or trunc
-    tracker = bn.new_tracker()
-    starts = set(rec.starts)
-    structural = 0
-    for t, (obs, a) in enumerate(rec.log):
-        if t in starts:
-            tracker.reset()
-        ev = bn.evaluate(obs, tracker=tracker)
-        if a in bn.structural_ids:
-            structural += 1
-            assert ev.action_mask[a]
+    structural = assert_replay_legal(bn, rec.log, set(rec.starts))
     assert structural > 0 and tr.counts()["illegal"] == 0
     if placement == "sv":
         assert tr.counts()["blocked"] > 0

@@ -4,7 +4,7 @@ import pytest
 from core.test_bn import random_bn
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, key_door_bn
+from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, assert_replay_legal, key_door_bn, random_episodes
 
 from precondrl import (
     ActionSpaceMismatchError,
@@ -24,18 +24,6 @@ from precondrl import (
 )
 
 
-def _replay_is_legal(bn, env):
-    """Re-evaluate the BN on what the env saw (own tracker) and check each structural action it received."""
-    starts = set(env.episode_starts)
-    tracker = bn.new_tracker()
-    for t, (obs, a) in enumerate(env.log):
-        if t in starts:
-            tracker.reset()
-        ev = bn.evaluate(obs, tracker=tracker)
-        if a in bn.structural_ids:
-            assert ev.action_mask[a], f"illegal structural action {a} executed at step {t}: {ev.values()}"
-
-
 @settings(max_examples=60, deadline=None)
 @given(random_bn(), st.integers(0, 10**6), st.sampled_from(["sv", "se"]))
 def test_sv_and_se_never_fire_an_illegal_structural_action(bn, seed, placement):
@@ -53,7 +41,7 @@ def test_sv_and_se_never_fire_an_illegal_structural_action(bn, seed, placement):
         if term or trunc:
             assert "episode" in info["precond"]
             env.reset()
-    _replay_is_legal(bn, raw)
+    assert_replay_legal(bn, raw.log, set(raw.episode_starts))
 
 
 def test_observer_lets_illegal_actions_through_and_traces_them():
@@ -162,19 +150,9 @@ def test_wrapper_on_mismatched_env_raises():
 
 
 def test_se_random_policy_solves_more_than_raw_random():
-    def success(env, n, episodes=100):
-        rng = np.random.default_rng(0)
-        wins = 0
-        for ep in range(episodes):
-            env.reset(seed=ep)
-            done = False
-            while not done:
-                _, r, te, tr, _ = env.step(int(rng.integers(n)))
-                done = te or tr
-            wins += r > 0
-        return wins / episodes
-
-    assert success(Enforcer(KeyDoorLine(), key_door_bn()), 2) > success(KeyDoorLine(), 5) + 0.2
+    se = np.mean(np.array(random_episodes(Enforcer(KeyDoorLine(), key_door_bn()), 2, 100)) > 0)
+    raw = np.mean(np.array(random_episodes(KeyDoorLine(), 5, 100)) > 0)
+    assert se > raw + 0.2, (se, raw)
 
 
 def test_features_wrapper_and_jsonl_trace(tmp_path):
