@@ -196,3 +196,14 @@ def test_maskable_ppo_reads_action_masks_through_wrappers():
     model.learn(128)
     venv.reset()
     assert get_action_masks(venv).tolist() == [[True, True, False, False, False]]
+
+
+def test_sv_block_only_mode_never_autofires():
+    raw = KeyDoorLine()
+    env = Verifier(raw, key_door_bn(), autofire=False)
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(RIGHT)  # reaches the key: with auto-fire this step would pick it up
+    assert raw.has_key == 0 and info["precond"]["event"] is None
+    _, _, _, _, info = env.step(TOGGLE)  # still blocks illegal structural actions
+    assert info["precond"]["event"].kind == "blocked" and raw.received[-1] == NOOP

@@ -33,16 +33,19 @@ class Gate:
       * when no legal structural action is proposed, the legal structural actions consistent
         with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
       * several candidates: ``on_ambiguous="skip"`` fires none (SV, as in the paper),
-        ``"first"`` fires the first in declaration order (SE, whose policy cannot choose).
+        ``"first"`` fires the first in declaration order (SE, whose policy cannot choose);
+      * ``autofire=False`` never fires on its own: blocking only (classic shielding).
 
     Decisions depend only on (predicate/subgoal state, proposal) and are memoised.
     """
 
-    def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip") -> None:
+    def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip",
+                 autofire: bool = True) -> None:
         if on_ambiguous not in ("skip", "first"):
             raise ValueError(f"on_ambiguous must be 'skip' or 'first', got {on_ambiguous!r}")
         self.bn = bn
         self.on_ambiguous = on_ambiguous
+        self.autofire = autofire
         self._cache: dict[tuple[int, int], Decision] = {}
 
     def candidates(self, ev: Evaluation) -> tuple[int, ...]:
@@ -71,7 +74,7 @@ class Gate:
             if legal_same:
                 return Decision(proposed, "fired", (names[legal_same[0]],), True)
             blocked = tuple(names[i] for i in same)
-        cand = self.candidates(ev)
+        cand = self.candidates(ev) if self.autofire else ()
         if len(cand) == 1 or (cand and self.on_ambiguous == "first"):
             return Decision(bn.structural[cand[0]].action, "autofired", (names[cand[0]],), True, blocked)
         if blocked:

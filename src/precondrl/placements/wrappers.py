@@ -185,20 +185,26 @@ class Verifier(Observer):
     observation may re-propose the blocked action again and again (the no-op leaves the state
     unchanged); the trace's ``blocked`` count shows it.
 
+    ``autofire=False`` only blocks (classic shielding): on ObstructedMaze a BN-unaware baseline
+    kept 88.7 % success that way but fell to 36.8 % with auto-firing, which fires structural
+    actions at moments its learned strategy does not expect (see benchmarks/README.md).
+
     Raises:
         BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
     """
 
     placement = "sv"
 
-    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None,
+                 autofire: bool = True) -> None:
         if bn.noop_action is None:
             raise BNValidationError(
                 f"SV on a single-action env replaces a blocked structural action by a no-op, but BN {bn.name!r} "
                 "declares no noop_action; pass noop_action= to PreconditionBN"
             )
         super().__init__(env, bn, tracer=tracer)
-        self._gate = Gate(bn, on_ambiguous="skip")
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire)
+        self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire)
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         return self._gate.decide(proposed, ev)
