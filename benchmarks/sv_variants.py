@@ -25,6 +25,9 @@ for name, autofire in (("sv_autofire", True), ("sv_block_only", False)):
     def make(autofire: bool = autofire) -> gym.Env:
         return om.FlatObservation(Verifier(gym.make(om.ENV_ID, max_steps=config["max_steps"]), bn, autofire=autofire))
 
-    res = run_episodes(make, lambda o, m: agent.act(o, m, rng=gen), episodes, EVAL_SEED, t_max=576, use_masks=True)
+    def policy(obs, masks, gen: torch.Generator = gen):
+        return agent.act(obs, masks, rng=gen)
+
+    res = run_episodes(make, policy, episodes, EVAL_SEED, t_max=576, use_masks=True)
     out[name] = {k: res[k] for k in ("success_rate", "norm_return", "trace_counts")}
 print(json.dumps(out, indent=1))
