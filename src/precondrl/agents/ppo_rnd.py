@@ -310,6 +310,9 @@ class PPORND:
         mask_b = np.ones((T, n, self.n_policy), bool)
         label_b = np.zeros((T, n), np.int64)
         bar = _progress(n_updates * batch, self.global_step) if progress else None
+        if self.sl is not None:
+            struct_ids = np.array([sa.action for sa in self.sl.bn.structural])
+            nav_ids = np.asarray(self.sl.bn.navigation)
         t0, step0 = time.perf_counter(), self.global_step
 
         while self.update_idx < n_updates:
@@ -336,8 +339,7 @@ class PPORND:
                 if self.sl is not None:  # P_psi picks a structural action or "none" (then the nav action runs)
                     p = torch.softmax(p_logits, -1).numpy()  # type: ignore[union-attr]
                     s = (p.cumsum(-1) > rng.random((n, 1))).argmax(-1)
-                    nav = np.asarray(self.sl.bn.navigation)
-                    executed = np.where(s > 0, self._struct_ids[np.maximum(s - 1, 0)], nav[act_b[t]])
+                    executed = np.where(s > 0, struct_ids[np.maximum(s - 1, 0)], nav_ids[act_b[t]])
                 for i, e in enumerate(envs):
                     o, r, term, trunc, info = e.step(int(executed[i]))
                     rew_b[t, i] = r
@@ -403,11 +405,6 @@ class PPORND:
         if bar is not None:
             bar.close()
         return rows
-
-    @property
-    def _struct_ids(self) -> np.ndarray:
-        assert self.sl is not None
-        return np.array([sa.action for sa in self.sl.bn.structural])
 
     def _update(self, obs: np.ndarray, act: np.ndarray, logp: np.ndarray, adv: np.ndarray, ret_e: np.ndarray,
                 ret_i: np.ndarray, masks: np.ndarray, labels: np.ndarray, rnd_in: torch.Tensor | None,
