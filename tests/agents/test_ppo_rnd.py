@@ -80,9 +80,15 @@ def test_checkpoint_resume_and_errors(tmp_path):
     a = PPORND(se_env, PPORNDConfig(total_steps=512, seed=0, checkpoint_every=1, **TINY))
     a.learn(run)
     assert (run / "checkpoint.pt").exists() and a.global_step == 512
+    with (run / "metrics.jsonl").open("a") as fh:  # a row logged after the checkpoint, then interrupted
+        fh.write('{"global_step": 99999}\n')
     b = PPORND(se_env, PPORNDConfig(total_steps=1024, seed=0, checkpoint_every=1, **TINY))
     rows = b.learn(run, resume=True)
     assert b.global_step == 1024 and rows[0]["global_step"] == 768
+    import json
+
+    steps = [json.loads(x)["global_step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and 99999 not in steps and steps[-1] == 1024
     for k, v in a.net.state_dict().items():  # b started from a's weights, then trained on
         assert v.shape == b.net.state_dict()[k].shape
     with pytest.raises(CheckpointError, match="does not exist"):

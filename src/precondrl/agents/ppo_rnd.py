@@ -287,6 +287,7 @@ class PPORND:
             if ckpt is None:
                 raise CheckpointError("resume needs a run directory")
             self.load(ckpt)
+            _truncate_metrics(run / "metrics.jsonl", self.global_step)  # type: ignore[operator]
         n, T = cfg.n_envs, cfg.n_steps
         batch = n * T
         n_updates = max(1, cfg.total_steps // batch)
@@ -452,6 +453,15 @@ class PPORND:
                 agg["entropy"].append(float(ent.detach()))
                 agg["clipfrac"].append(float(((ratio - 1).abs() > cfg.clip).float().mean()))
         return {k: float(np.mean(v)) for k, v in agg.items() if v}
+
+
+def _truncate_metrics(path: Path, global_step: int) -> None:
+    """Drop metric rows logged after the checkpoint a run resumes from (they will be trained again)."""
+    if not path.exists():
+        return
+    keep = [line for line in path.read_text().splitlines()
+            if line.strip() and json.loads(line).get("global_step", 0) <= global_step]
+    path.write_text("".join(line + "\n" for line in keep))
 
 
 def _gae(rew: np.ndarray, val: np.ndarray, last_val: np.ndarray, done: np.ndarray, gamma: float, lam: float) -> np.ndarray:
