@@ -88,8 +88,8 @@ def _effect(name, before, after, reward):
 def test_rules_are_sound_against_the_real_env():
     """rule true => the action has its modelled effect; rule false => a no-op or out of the task order.
 
-    The one deliberate exception: ``drop_key`` refuses cells next to walls and doors
-    (``front_droppable``), where a dropped key could block the only passage.
+    The one deliberate exception: ``drop_key`` refuses cells where a dropped key could block a
+    passage (``front_droppable``), e.g. in front of a doorway.
     """
     bn = make_bn()
     env = Enforcer(_raw(), bn)  # random navigation + SE, so that every stage is visited often
@@ -117,6 +117,62 @@ def test_rules_are_sound_against_the_real_env():
             _, _, te, tr, _ = env.step(int(rng.integers(3)))
             done, steps = te or tr, steps + 1
     assert min(legal_checked.values()) > 0, legal_checked
+
+
+def _reachable(u, blocked=None):
+    """Cells the agent can reach (doors and the ball count as passable), by BFS on the real grid."""
+    start = tuple(int(v) for v in u.agent_pos)
+    seen, todo = {start}, [start]
+    while todo:
+        x, y = todo.pop()
+        for nx, ny in ((x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)):
+            cell = u.grid.get(nx, ny)
+            ok = cell is None or isinstance(cell, (Door, Ball))
+            if ok and (nx, ny) != blocked and (nx, ny) not in seen and 0 <= nx < u.width and 0 <= ny < u.height:
+                seen.add((nx, ny))
+                todo.append((nx, ny))
+    return seen
+
+
+def test_a_droppable_cell_never_disconnects_the_grid():
+    """Wherever ``front_droppable`` holds, a key on the front cell leaves every other cell reachable."""
+    bn = make_bn()
+    env = Enforcer(_raw(), bn)
+    rng = np.random.default_rng(2)
+    checked = refused = 0
+    for ep in range(30):
+        env.reset(seed=300 + ep)
+        for _ in range(300):
+            u = env.unwrapped
+            front = tuple(int(v) for v in u.front_pos)
+            if u.grid.get(*front) is None:
+                if env.evaluation.values()["front_droppable"]:
+                    assert _reachable(u, blocked=front) == _reachable(u) - {front}, f"seed {300 + ep}"
+                    checked += 1
+                else:
+                    refused += 1
+            _, _, te, tr, _ = env.step(int(rng.integers(3)))
+            if te or tr:
+                break
+    assert checked > 100 and refused > 100
+
+
+def test_drop_is_refused_in_and_in_front_of_a_doorway():
+    bn = make_bn()
+    img = np.zeros((7, 7, 3), dtype=np.uint8)
+    img[..., 0] = 1  # empty floor everywhere
+    img[3, 6, 0] = 5  # the agent carries the key
+    assert bn.evaluate({"image": img}).values()["front_droppable"]
+    doorway = img.copy()
+    doorway[2, 6, 0] = doorway[4, 6, 0] = 2  # walls on both sides of the agent: it stands in a doorway
+    assert not bn.evaluate({"image": doorway}).values()["front_droppable"]
+    before_door = img.copy()
+    before_door[2:5, 4, 0] = 2
+    before_door[3, 4, 0] = 4  # a door beyond the front cell, in a wall
+    assert not bn.evaluate({"image": before_door}).values()["front_droppable"]
+    by_wall = img.copy()
+    by_wall[4, 4:7, 0] = 2  # a wall along the right: harmless
+    assert bn.evaluate({"image": by_wall}).values()["front_droppable"]
 
 
 def _stages(env, n_actions, episodes=60):

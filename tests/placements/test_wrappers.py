@@ -4,7 +4,7 @@ import pytest
 from core.test_bn import random_bn
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from toys import NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, assert_replay_legal, key_door_bn, random_episodes
+from toys import LEFT, NOOP, PICKUP, RIGHT, TOGGLE, BitsEnv, KeyDoorLine, assert_replay_legal, key_door_bn, random_episodes
 
 from precondrl import (
     ActionSpaceMismatchError,
@@ -207,3 +207,18 @@ def test_sv_block_only_mode_never_autofires():
     assert raw.has_key == 0 and info["precond"]["event"] is None
     _, _, _, _, info = env.step(TOGGLE)  # still blocks illegal structural actions
     assert info["precond"]["event"].kind == "blocked" and raw.received[-1] == NOOP
+
+
+def test_sv_on_block_mode_fires_only_in_place_of_a_blocked_proposal():
+    raw = KeyDoorLine()
+    env = Verifier(raw, key_door_bn(), autofire="on_block")
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(RIGHT)  # the third one leaves the key: navigation is left alone
+    assert raw.has_key == 0 and info["precond"]["event"] is None
+    env.step(LEFT)  # back at the key
+    _, _, _, _, info = env.step(TOGGLE)  # illegal here: replaced by the unique legal pickup
+    e = info["precond"]["event"]
+    assert e.kind == "autofired" and e.blocked == ("toggle_door",) and raw.received[-1] == PICKUP
+    with pytest.raises(ValueError, match="on_block"):
+        Verifier(KeyDoorLine(), key_door_bn(), autofire="sometimes")

@@ -26,16 +26,20 @@ object into the agent's own cell, so "carried" is perceived too. No hidden env s
 States:
 * ``front``: encoding (type, colour, state) of the cell in front, ``image[3, 5]``.
 * ``carried``: encoding of the agent's own cell ``image[3, 6]`` = the carried object (``empty`` if none).
-* ``front_ring``: object types of the 3x2 block ``image[2:5, 4:6]`` around the front cell
-  (the cell beyond it is ``[3, 4]``, its left and right neighbours ``[2, 5]`` and ``[4, 5]``).
+* ``front_ring``: object types of the 3x3 block ``image[2:5, 4:7]`` centred on the front cell: its
+  8 neighbours (the cell beyond it is ``[3, 4]``, its sides ``[2, 5]`` and ``[4, 5]``, the agent's
+  own cell ``[3, 6]`` and the agent's sides ``[2, 6]`` and ``[4, 6]``).
 
 Predicates (9):
 * ``front_is_box``: the front cell holds a box.
 * ``front_is_key``: the front cell holds a key.
 * ``front_is_locked_door`` / ``front_is_open_door``: a door in state locked / open in front.
 * ``front_is_ball``: the blue (target) ball is in front.
-* ``front_droppable``: the front cell is empty and none of the three cells around it is a wall,
-  a door or unseen, so a dropped key can never block a doorway or a corridor.
+* ``front_droppable``: the front cell is empty and a key dropped there cannot disconnect the
+  passable cells (empty floor, doors, the ball, the agent's own cell) around it: its passable 4-neighbours
+  form a single run around its 8 neighbours (a "simple" cell in digital topology), so every path
+  through it can go around it. Beside a wall or in a corner is fine; in front of a doorway, in a
+  corridor or while standing in the doorway (the agent's sides are walls) is not.
 * ``carrying_key``, ``carrying_ball``, ``hands_empty``: what the agent carries.
 
 Subgoals (ordered; latched for the episode because they leave the 7x7 view):
@@ -82,8 +86,30 @@ BLUE = 2  # COLOR_TO_IDX["blue"]; the ball to find is COLOR_NAMES[0] == "blue"
 PICKUP, DROP, TOGGLE, DONE = 3, 4, 5, 6
 
 
-def _free(cell_type: np.ndarray) -> np.ndarray:
-    return (cell_type != WALL) & (cell_type != DOOR) & (cell_type != UNSEEN)
+# The front cell's 8 neighbours in cyclic order, as indices into the flattened 3x3 block
+# image[2:5, 4:7] (index 3x + y; the front cell is 4, the agent's own cell 5). Consecutive cells
+# of the cycle are 4-adjacent; odd positions are the front cell's 4-neighbours.
+_CYCLE = np.array([0, 3, 6, 7, 8, 5, 2, 1])
+_CORNERS = np.array([0, 2, 4, 6])
+
+
+def _droppable(front: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Front cell empty, and a key on it would leave the passable cells around it connected.
+
+    Passable: empty floor, a door or the ball (the target must stay reachable); the agent's own
+    cell is passable (it shows the carried object). The front cell is a "simple" cell when its
+    passable 4-neighbours form one run around its 8-cycle: then every path through it can go
+    around it, so the drop disconnects nothing.
+    """
+    t = ring.reshape(*ring.shape[:-2], 9)
+    passable = (t == EMPTY) | (t == DOOR) | (t == BALL)
+    passable[..., 5] = True
+    p = passable[..., _CYCLE]
+    prev, nxt = np.roll(p, 1, axis=-1), np.roll(p, -1, axis=-1)
+    runs = (p & ~prev).sum(axis=-1)
+    runs = np.where(p.all(axis=-1), 1, runs)
+    lone_corners = (p & ~prev & ~nxt)[..., _CORNERS].sum(axis=-1)
+    return (front[..., 0] == EMPTY) & (runs - lone_corners == 1)
 
 
 def make_bn() -> PreconditionBN:
@@ -91,7 +117,7 @@ def make_bn() -> PreconditionBN:
     states = [
         State("front", lambda o: o["image"][..., 3, 5, :], doc="cell in front (type, colour, state)"),
         State("carried", lambda o: o["image"][..., 3, 6, 0], doc="type of the carried object"),
-        State("front_ring", lambda o: o["image"][..., 2:5, 4:6, 0], doc="types of the 3x2 block around the front cell"),
+        State("front_ring", lambda o: o["image"][..., 2:5, 4:7, 0], doc="types of the 3x3 block centred on the front cell"),
     ]
     predicates = [
         Predicate("front_is_box", ("front",), lambda f: f[..., 0] == BOX),
@@ -99,11 +125,7 @@ def make_bn() -> PreconditionBN:
         Predicate("front_is_locked_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == LOCKED)),
         Predicate("front_is_open_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == OPEN)),
         Predicate("front_is_ball", ("front",), lambda f: (f[..., 0] == BALL) & (f[..., 1] == BLUE)),
-        Predicate(
-            "front_droppable",
-            ("front", "front_ring"),
-            lambda f, r: (f[..., 0] == EMPTY) & _free(r[..., 1, 0]) & _free(r[..., 0, 1]) & _free(r[..., 2, 1]),
-        ),
+        Predicate("front_droppable", ("front", "front_ring"), _droppable),
         Predicate("carrying_key", ("carried",), lambda c: c == KEY),
         Predicate("carrying_ball", ("carried",), lambda c: c == BALL),
         Predicate("hands_empty", ("carried",), lambda c: c == EMPTY),

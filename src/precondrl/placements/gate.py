@@ -34,15 +34,19 @@ class Gate:
         with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
       * several candidates: ``on_ambiguous="skip"`` fires none (SV, as in the paper),
         ``"first"`` fires the first in declaration order (SE, whose policy cannot choose);
-      * ``autofire=False`` never fires on its own: blocking only (classic shielding).
+      * ``autofire=False`` never fires on its own: blocking only (classic shielding);
+        ``autofire="on_block"`` fires the unique candidate only in place of a blocked structural
+        proposal (it corrects the policy's structural choice, never overrides its navigation).
 
     Decisions depend only on (predicate/subgoal state, proposal) and are memoised.
     """
 
     def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip",
-                 autofire: bool = True) -> None:
+                 autofire: bool | Literal["on_block"] = True) -> None:
         if on_ambiguous not in ("skip", "first"):
             raise ValueError(f"on_ambiguous must be 'skip' or 'first', got {on_ambiguous!r}")
+        if autofire not in (True, False, "on_block"):
+            raise ValueError(f"autofire must be True, False or 'on_block', got {autofire!r}")
         self.bn = bn
         self.on_ambiguous = on_ambiguous
         self.autofire = autofire
@@ -74,7 +78,8 @@ class Gate:
             if legal_same:
                 return Decision(proposed, "fired", (names[legal_same[0]],), True)
             blocked = tuple(names[i] for i in same)
-        cand = self.candidates(ev) if self.autofire else ()
+        fire = self.autofire is True or (self.autofire == "on_block" and bool(blocked))
+        cand = self.candidates(ev) if fire else ()
         if len(cand) == 1 or (cand and self.on_ambiguous == "first"):
             return Decision(bn.structural[cand[0]].action, "autofired", (names[cand[0]],), True, blocked)
         if blocked:

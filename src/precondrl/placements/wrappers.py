@@ -185,9 +185,11 @@ class Verifier(Observer):
     observation may re-propose the blocked action again and again (the no-op leaves the state
     unchanged); the trace's ``blocked`` count shows it.
 
-    ``autofire=False`` only blocks (classic shielding): on ObstructedMaze a BN-unaware baseline
-    kept 88.7 % success that way but fell to 36.8 % with auto-firing, which fires structural
-    actions at moments its learned strategy does not expect (see benchmarks/README.md).
+    ``autofire=False`` only blocks (classic shielding); ``autofire="on_block"`` fires the unique
+    legal candidate only in place of a blocked structural proposal. Auto-firing on a navigation
+    step (the paper's SV, the default) can strand a BN-unaware memoryless policy: on
+    ObstructedMaze it drops the key where the baseline never would, the baseline then wants
+    the key back, which the BN forbids once the door is open (see benchmarks/README.md).
 
     Raises:
         BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
@@ -196,7 +198,7 @@ class Verifier(Observer):
     placement = "sv"
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None,
-                 autofire: bool = True) -> None:
+                 autofire: bool | Literal["on_block"] = True) -> None:
         if bn.noop_action is None:
             raise BNValidationError(
                 f"SV on a single-action env replaces a blocked structural action by a no-op, but BN {bn.name!r} "
