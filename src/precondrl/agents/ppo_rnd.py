@@ -202,7 +202,7 @@ class PPORND:
             self.rnd_target = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=False).requires_grad_(False)
             self.rnd_pred = _rnd_net(self.obs_dim, config.rnd_hidden, config.rnd_out, deep=True)
             params += list(self.rnd_pred.parameters())
-        self.opt = torch.optim.Adam(params, lr=config.lr, eps=1e-5, foreach=True)
+        self.opt = torch.optim.Adam(params, lr=config.lr, eps=1e-5, fused=True)
         self.obs_rms = RunningMeanStd((self.obs_dim,))
         self.ret_rms = RunningMeanStd(())
         self.update_idx = 0
@@ -332,7 +332,7 @@ class PPORND:
                     logits, ve, vi, p_logits = self.net(torch.from_numpy(obs))
                     if cfg.masked:
                         logits = masked_logits(logits, torch.from_numpy(mask_b[t]))
-                    dist = torch.distributions.Categorical(logits=logits)
+                    dist = torch.distributions.Categorical(logits=logits, validate_args=False)
                     a = dist.sample()
                     logp_b[t] = dist.log_prob(a).numpy()
                 act_b[t], vext_b[t], vint_b[t] = a.numpy(), ve.numpy(), vi.numpy()
@@ -417,21 +417,23 @@ class PPORND:
                                                      ret_i=ret_i, masks=masks, labels=labels).items()}
         agg: dict[str, list[float]] = {k: [] for k in ("pg_loss", "v_loss", "entropy", "rnd_loss", "sl_loss", "clipfrac")}
         for _ in range(cfg.epochs):
-            perm = rng.permutation(batch)
+            perm = torch.from_numpy(rng.permutation(batch))
+            e = {k: v[perm] for k, v in t.items()}  # one gather per epoch; minibatches are slices of it
             for s in range(0, batch, mb):
-                idx = torch.from_numpy(perm[s:s + mb])
-                logits, ve, vi, p_logits = self.net(t["obs"][idx])
+                idx = perm[s:s + mb]
+                m = {k: v[s:s + mb] for k, v in e.items()}
+                logits, ve, vi, p_logits = self.net(m["obs"])
                 if cfg.masked:
-                    logits = masked_logits(logits, t["masks"][idx])
-                dist = torch.distributions.Categorical(logits=logits)
-                new_logp = dist.log_prob(t["act"][idx])
-                ratio = (new_logp - t["logp"][idx]).exp()
-                a = t["adv"][idx]
+                    logits = masked_logits(logits, m["masks"])
+                dist = torch.distributions.Categorical(logits=logits, validate_args=False)
+                new_logp = dist.log_prob(m["act"])
+                ratio = (new_logp - m["logp"]).exp()
+                a = m["adv"]
                 a = (a - a.mean()) / (a.std() + 1e-8)
                 pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-                v_loss = 0.5 * ((ve - t["ret_e"][idx]) ** 2).mean()
+                v_loss = 0.5 * ((ve - m["ret_e"]) ** 2).mean()
                 if cfg.rnd:
-                    v_loss = v_loss + 0.5 * ((vi - t["ret_i"][idx]) ** 2).mean()
+                    v_loss = v_loss + 0.5 * ((vi - m["ret_i"]) ** 2).mean()
                 ent = dist.entropy().mean()
                 loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
                 if rnd_in is not None and rnd_tgt is not None:  # predictor trains on a random share only
@@ -441,7 +443,7 @@ class PPORND:
                         loss = loss + rnd_loss
                         agg["rnd_loss"].append(float(rnd_loss.detach()))
                 if self.sl is not None:
-                    sl_loss = F.cross_entropy(p_logits, t["labels"][idx])  # type: ignore[arg-type]
+                    sl_loss = F.cross_entropy(p_logits, m["labels"])  # type: ignore[arg-type]
                     loss = loss + cfg.sl_lambda * sl_loss
                     agg["sl_loss"].append(float(sl_loss.detach()))
                 self.opt.zero_grad()

@@ -172,13 +172,13 @@ class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.Re
         self.base_dim = 7 * 7 * 20 + 4
         dim = self.base_dim + self.n_precond
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32)
-        self._offsets = np.array([0, 11, 17], dtype=np.int64)
+        # one-hot slot of (cell, channel, value) = 20 * cell + channel offset + min(value, cap)
+        self._base = (np.arange(49)[:, None] * 20 + np.array([0, 11, 17])).ravel()
+        self._cap = np.tile(np.array([10, 5, 2], dtype=np.uint8), 49)
 
     def observation(self, observation: Any) -> np.ndarray:
-        img = observation["image"].reshape(49, 3).astype(np.int64)
         out = np.zeros(self.base_dim + self.n_precond, dtype=np.float32)
-        cells = np.arange(49)[:, None] * 20 + (np.minimum(img, [10, 5, 2]) + self._offsets)
-        out[cells.ravel()] = 1.0
+        out[self._base + np.minimum(observation["image"].reshape(147), self._cap)] = 1.0
         out[980 + int(observation["direction"])] = 1.0
         if self.n_precond:
             out[self.base_dim:] = observation["precond"]
