@@ -3,7 +3,8 @@
 # Resumable: a finished cell is skipped, an interrupted one resumes from its checkpoint.
 # Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
 # Run dirs (with checkpoints) live in runs/ENV; result files are copied to benchmarks/results/ENV.
-# Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS.
+# Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS; $SV_VARIANTS (default "sv")
+# lists the verifier variants evaluated on each baseline run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -24,7 +25,9 @@ for cell in "$@"; do
   fi
   $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES}
   if [ "$placement" = baseline ]; then  # SV is the baseline's weights under the verifier
-    $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement sv
+    for sv in ${SV_VARIANTS:-sv}; do
+      $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "$sv"
+    done
   fi
   mkdir -p "$RES/$placement-s$seed"
   cp "$run"/config.json "$run"/meta.json "$run"/metrics.jsonl "$run"/eval_*.json "$RES/$placement-s$seed/"

@@ -185,7 +185,7 @@ class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.Re
         return out
 
 
-Placement = Literal["baseline", "sv", "se", "sl", "maskable_ppo", "raw"]
+Placement = Literal["baseline", "sv", "sv_block", "se", "sl", "maskable_ppo", "raw"]
 
 
 def make_env(
@@ -200,7 +200,7 @@ def make_env(
 
     * ``raw``: the plain minigrid env (no BN at all, dict observations).
     * ``baseline`` / ``maskable_ppo``: an :class:`Observer` (nothing gated; traced, masks exposed).
-    * ``sv``: a :class:`Verifier` (full action space).
+    * ``sv``: a :class:`Verifier` (full action space); ``sv_block``: one that never auto-fires.
     * ``se``: an :class:`Enforcer` (Discrete(3)); g* is appended to the observation.
     * ``sl``: an :class:`Observer` with phi, sigma, g* appended to the observation.
     """
@@ -214,12 +214,12 @@ def make_env(
     bn = bn or make_bn()
     if placement == "se":
         env = PreconditionFeatures(Enforcer(env, bn, tracer=tracer), include="subgoal")
-    elif placement == "sv":
-        env = Verifier(env, bn, tracer=tracer)
+    elif placement in ("sv", "sv_block"):
+        env = Verifier(env, bn, tracer=tracer, autofire=placement == "sv")
     elif placement == "sl":
         env = PreconditionFeatures(Observer(env, bn, tracer=tracer), include="all")
     elif placement in ("baseline", "maskable_ppo"):
         env = Observer(env, bn, tracer=tracer)
     else:
-        raise ValueError(f"unknown placement {placement!r}; use one of raw, baseline, sv, se, sl, maskable_ppo")
+        raise ValueError(f"unknown placement {placement!r}; use one of raw, baseline, sv, sv_block, se, sl, maskable_ppo")
     return FlatObservation(env) if flat else env

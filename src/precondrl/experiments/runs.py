@@ -65,7 +65,7 @@ def _sl_spec(bn: Any) -> Any:
 def _train_placement(placement: str, agent: str = "ppo_rnd") -> str:
     # SV trains BN-unaware (exactly the baseline) and is applied at inference only; the taxi
     # trainer has its own BN-unaware SV mode (single legs, no gate)
-    return "baseline" if placement == "sv" and agent != "gnn_her" else placement
+    return "baseline" if placement in ("sv", "sv_block") and agent != "gnn_her" else placement
 
 
 def _gnn_trainer(run: Path, config: dict[str, Any]) -> Any:
@@ -300,7 +300,8 @@ def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.n
 
 def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = EVAL_SEED,
                  placement: str | None = None, deterministic: bool = False) -> dict[str, Any]:
-    """Evaluate a run on fresh seeds; ``placement="sv"`` on a baseline run applies the verifier.
+    """Evaluate a run on fresh seeds; ``placement="sv"`` on a baseline run applies the verifier
+    (``"sv_block"``: the verifier without auto-firing, blocking only).
 
     Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory.
     """
@@ -314,12 +315,13 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     if config.get("agent") == "gnn_her":
         return _evaluate_taxi(run, config, placement, episodes or 5000, seed)
     trained = _train_placement(config["placement"])
-    if placement == "sv" and trained != "baseline":
+    is_sv = placement in ("sv", "sv_block")
+    if is_sv and trained != "baseline":
         raise PrecondError(f"SV is evaluated on a BN-unaware (baseline) policy; {str(run)!r} trained {trained!r}")
-    if placement not in ("sv", config["placement"], trained):
+    if not is_sv and placement not in (config["placement"], trained):
         raise PrecondError(f"run {str(run)!r} trained {config['placement']!r}; it can be evaluated as that or, "
                            "for a baseline, as 'sv'")
-    env_placement = "sv" if placement == "sv" else trained
+    env_placement = placement if is_sv else trained
     agent, _ = load_agent(run, env_placement)
     dom = get_domain(config["env_id"])
     episodes = episodes or dom.eval_episodes
@@ -397,7 +399,7 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
     # SV hands the policy the BN's legal set, so a blocked proposal falls back to the policy's own best
     # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
     # Verifier still auto-fires a unique legal structural action and checks every action it passes.
-    masks = placement == "sv" or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
+    masks = placement in ("sv", "sv_block") or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
     return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer),
                         policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
 

@@ -16,6 +16,7 @@ __all__ = ["METHOD_LABELS", "collect_rows", "format_table"]
 METHOD_LABELS = {
     "baseline": "{pi} (baseline)",
     "sv": "SV: {pi}",
+    "sv_block": "SV, block only: {pi}",
     "se": "SE: {pi}",
     "sl": "SL: {pi}",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
