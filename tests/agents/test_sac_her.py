@@ -1,3 +1,5 @@
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -10,8 +12,13 @@ TINY = dict(total_steps=300, learning_starts=100, batch_size=32, net_arch=(32, 3
             eval_every=200, eval_episodes=2, checkpoint_every=10**9)
 
 
-def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path):
-    agent = SACHERAgent(lambda: make_env("se"), SACHERConfig(**TINY), {"sv_probe": lambda: make_env("se")})
+BACKENDS = ["sb3", pytest.param("sbx", marks=pytest.mark.skipif(importlib.util.find_spec("sbx") is None,
+                                                                 reason="sbx-rl not installed"))]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
+    agent = SACHERAgent(lambda: make_env("se"), SACHERConfig(**TINY, backend=backend), {"sv_probe": lambda: make_env("se")})
     rows = agent.learn(tmp_path / "run")
     assert agent.model.action_space.shape == (3,)  # the policy only moves; the BN sets the gripper
     assert rows and 0.0 <= rows[0]["success_eval"] <= 1.0 and "success_eval_sv_probe" in rows[0]
@@ -19,16 +26,23 @@ def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path):
     buf = agent.model.replay_buffer
     assert buf.actions.shape[-1] == 3  # the buffer holds the policy's own 3-D actions
     assert (tmp_path / "run" / "checkpoint.zip").exists()
-    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 400}))
+    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 400, "backend": backend}))
     resumed.learn(tmp_path / "run", resume=True)
     assert resumed.model.num_timesteps == 400
 
 
-def test_replay_buffer_stores_the_executed_gripper_value():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_replay_buffer_stores_the_executed_gripper_value(backend):
     # a 4-D policy whose gripper the verifier overrides during training: the buffer must hold what ran
-    agent = SACHERAgent(lambda: make_env("sv"), SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9}))
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend})
+    agent = SACHERAgent(lambda: make_env("sv"), cfg)
     agent.learn()
     buf = agent.model.replay_buffer
     n = buf.pos if not buf.full else buf.buffer_size
     grip = buf.actions[:n, 0, 3]
     assert n >= 150 and set(np.round(grip, 3)) <= {-1.0, 1.0}  # only the gate's values, never a sampled one
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="backend"):
+        SACHERConfig(backend="tf")

@@ -9,6 +9,9 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   gripper) must not leave the sampled value in the buffer. When the policy's action is narrower
   than the env's (SE, SL: 3-D motion), the buffer keeps the policy's own action and the slot is
   part of the env's dynamics.
+* ``backend="sbx"`` runs the same algorithm from sbx-rl (SB3's API on JAX; same HER buffer, same
+  hook): its jitted update runs ``gradient_steps`` steps in one call, which is where the speed comes
+  from (``train_freq = gradient_steps = 16`` keeps one gradient step per env step).
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -29,7 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["SACHERConfig", "ExecutedActionSAC", "SACHERAgent", "evaluate_success"]
+__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "SACHERAgent", "SACHERConfig", "evaluate_success", "sac_class"]
 
 
 @dataclass
@@ -54,10 +57,17 @@ class SACHERConfig:
     torch_threads: int = 1
     checkpoint_every: int = 20_000
     seed: int = 0
+    backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("sb3", "sbx"):
+            raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
 
 
-class ExecutedActionSAC(SAC):
-    """SAC whose replay buffer stores the executed action when a wrapper changed the policy's own dims."""
+class ExecutedActionMixin:
+    """Make an SB3-API off-policy algorithm store the executed action when a wrapper changed the policy's dims."""
+
+    policy: Any
 
     def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
                           dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
@@ -66,7 +76,22 @@ class ExecutedActionSAC(SAC):
             ex = np.stack([np.asarray(e, dtype=np.float32) for e in executed])
             if ex.shape == buffer_action.shape:
                 buffer_action = self.policy.scale_action(ex)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
+
+
+class ExecutedActionSAC(ExecutedActionMixin, SAC):
+    """SB3 SAC whose replay buffer stores the executed action."""
+
+
+def sac_class(backend: str) -> type:
+    """The SAC class of a backend, with :class:`ExecutedActionMixin` applied."""
+    if backend == "sb3":
+        return ExecutedActionSAC
+    try:
+        import sbx
+    except ImportError as e:
+        raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
+    return type("ExecutedActionSBXSAC", (ExecutedActionMixin, sbx.SAC), {})
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
@@ -156,7 +181,7 @@ class SACHERAgent:
 
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
-        return ExecutedActionSAC(
+        return sac_class(cfg.backend)(
             "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
             learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
@@ -178,7 +203,7 @@ class SACHERAgent:
         if not path.exists():
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
         try:
-            self.model = ExecutedActionSAC.load(path, env=self.venv)
+            self.model = sac_class(self.cfg.backend).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
 
