@@ -19,6 +19,7 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -54,7 +55,7 @@ class SACHERConfig:
     n_envs: int = 1
     eval_every: int = 10_000
     eval_episodes: int = 100
-    torch_threads: int = 1
+    torch_threads: int = 1  # also XLA's thread count for backend="sbx"
     checkpoint_every: int = 20_000
     seed: int = 0
     backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
@@ -83,10 +84,16 @@ class ExecutedActionSAC(ExecutedActionMixin, SAC):
     """SB3 SAC whose replay buffer stores the executed action."""
 
 
-def sac_class(backend: str) -> type:
-    """The SAC class of a backend, with :class:`ExecutedActionMixin` applied."""
+def sac_class(backend: str, threads: int = 1) -> type:
+    """The SAC class of a backend, with :class:`ExecutedActionMixin` applied.
+
+    For ``sbx`` with ``threads == 1`` XLA is kept to one thread (as torch is), unless ``XLA_FLAGS``
+    is already set; this only takes effect if JAX has not been initialised yet in the process.
+    """
     if backend == "sb3":
         return ExecutedActionSAC
+    if threads == 1:
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     try:
         import sbx
     except ImportError as e:
@@ -181,7 +188,7 @@ class SACHERAgent:
 
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
-        return sac_class(cfg.backend)(
+        return sac_class(cfg.backend, cfg.torch_threads)(
             "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
             learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
@@ -203,7 +210,7 @@ class SACHERAgent:
         if not path.exists():
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
         try:
-            self.model = sac_class(self.cfg.backend).load(path, env=self.venv)
+            self.model = sac_class(self.cfg.backend, self.cfg.torch_threads).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
 

@@ -236,9 +236,16 @@ class Enforcer(Observer):
         gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, on_ambiguous=on_ambiguous)
         self._gate = Gate(bn, on_ambiguous=on_ambiguous)
         self._nav = bn.navigation
+        self._nav_lut = dict(enumerate(self._nav))
         self.action_space = gym.spaces.Discrete(len(self._nav))
 
     def policy_to_env(self, action: Any) -> int:
+        try:  # fast path: a valid int or numpy int (equal hashes); everything else is checked below
+            hit = self._nav_lut.get(action)
+        except TypeError:
+            hit = None
+        if hit is not None and not isinstance(action, bool | float | np.floating):
+            return hit
         hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
         return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", hint)]
 
