@@ -70,11 +70,21 @@ def test_malformed_rule_expression():
         (dict(noop_action=2), "structural"),
         (dict(n_actions=0), "positive"),
         (dict(predicates=[Predicate("p", "x", lambda x: x)]), "tuple of state names"),
+        (dict(memo_key="x"), "memo_key must be a function"),
+        (dict(memo_key=lambda o: o.tobytes(), states=[State("x", lambda env: env.x, source="env")]), "memo_key sees only"),
     ],
 )
 def test_bad_bns_raise_typed_errors(kw, match):
     with pytest.raises(BNValidationError, match=match):
         _bn(**kw)
+
+
+def test_memo_key_skips_the_state_reads_on_a_hit():
+    reads = []
+    bn = _bn(states=[State("x", lambda o: reads.append(1) or o[..., 0])], memo_key=lambda o: o.tobytes())
+    a = bn.evaluate(np.array([2.0]))
+    b = bn.evaluate(np.array([2.0]))
+    assert a is b and len(reads) == 1 and a.values() == {"p": True, "q": True, "g1": True, "g2": True}
 
 
 def test_latching_and_active_subgoal():

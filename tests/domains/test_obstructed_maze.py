@@ -85,6 +85,25 @@ def _effect(name, before, after, reward):
     raise AssertionError(name)
 
 
+def test_memo_key_agrees_with_reading_every_state():
+    fast, full = make_bn(), make_bn()
+    full._memo_key = None  # the same BN evaluated from its states at every step
+    env = Observer(_raw(), fast)
+    tracker = full.new_tracker()
+    rng = np.random.default_rng(3)
+    for ep in range(10):
+        obs, _ = env.reset(seed=500 + ep)
+        tracker.reset()
+        for _ in range(200):
+            ref = full.evaluate(obs, tracker=tracker)
+            ev = env.evaluation
+            assert (ev.predicates == ref.predicates).all() and (ev.subgoals == ref.subgoals).all()
+            assert (ev.legal == ref.legal).all() and ev.active_subgoal == ref.active_subgoal
+            obs, _, te, tr, _ = env.step(int(rng.integers(7)))
+            if te or tr:
+                break
+
+
 def test_rules_are_sound_against_the_real_env():
     """rule true => the action has its modelled effect; rule false => a no-op or out of the task order.
 

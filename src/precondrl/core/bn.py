@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from functools import cached_property
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -131,7 +132,7 @@ class Evaluation:
         names = self.bn.predicate_names + self.bn.subgoal_names
         return dict(zip(names, self.bits, strict=True))
 
-    @property
+    @cached_property
     def active_subgoal_name(self) -> str | None:
         """Name of g*, or None once every subgoal holds."""
         names = self.bn.subgoal_names
@@ -141,7 +142,7 @@ class Evaluation:
     def legal_names(self) -> tuple[str, ...]:
         return tuple(sa.name for sa, ok in zip(self.bn.structural, self.legal, strict=True) if ok)
 
-    @property
+    @cached_property
     def action_mask(self) -> np.ndarray:
         """Legality over the env's full action space (read-only, cached per predicate state)."""
         return self.bn.mask_for_key(self.key, self.legal)
@@ -219,6 +220,11 @@ class PreconditionBN:
         noop_action: an id with no effect, used by SV to replace a blocked structural action.
         action_names: optional names of the env's actions, for traces and drawings.
         name: the BN's name.
+        memo_key: optional cheap function of one observation whose (hashable) value determines
+            every state value, e.g. ``lambda o: o["image"][2:5, 4:7].tobytes()`` when all states
+            read that patch. :meth:`evaluate` then looks its memo up by this key alone and reads
+            the states only on a miss. A key that misses a state's input gives wrong results:
+            check it against ``memo_key=None`` on real rollouts (as the domain tests do).
 
     Raises:
         BNValidationError: (or a subclass) naming the node and the fix.
@@ -236,8 +242,13 @@ class PreconditionBN:
         noop_action: int | None = None,
         action_names: Sequence[str] | None = None,
         name: str = "bn",
+        memo_key: Callable[[Any], Any] | None = None,
     ) -> None:
         self.name = name
+        if memo_key is not None and not callable(memo_key):
+            raise BNValidationError(f"memo_key must be a function of the observation, got {memo_key!r}")
+        self._memo_key = memo_key
+        self._key_cache: dict[Any, tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
         if not isinstance(n_actions, int | np.integer) or n_actions < 1:
             raise BNValidationError(f"n_actions must be a positive int, got {n_actions!r}")
         self.n_actions = int(n_actions)
@@ -256,6 +267,9 @@ class PreconditionBN:
         self._state_index = {n: i for i, n in enumerate(self.state_names)}
         self._state_fns = tuple(st.fn for st in self.states)
         self._has_env_states = any(st.source == "env" for st in self.states)
+        if memo_key is not None and self._has_env_states:
+            raise BNValidationError("memo_key sees only the observation, but some states read the env (source='env'); "
+                                    "drop memo_key or make those states functions of the observation")
         self._pred_parent_idx = tuple(tuple(self._state_index[p] for p in pr.parents) for pr in self.predicates)
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
         self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
@@ -499,6 +513,26 @@ class PreconditionBN:
             env: the env, needed only by states with ``source="env"``.
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
+        fast_key = None
+        if self._memo_key is not None:
+            fast_key = (self._memo_key(obs), None if tracker is None else tracker.key)
+            hit = self._key_cache.get(fast_key)
+            if hit is None:
+                hit = self._evaluate_states(obs, env, tracker)
+                if len(self._key_cache) < 65536:
+                    self._key_cache[fast_key] = hit
+        else:
+            hit = self._evaluate_states(obs, env, tracker)
+        ev, new_latched, new_key = hit
+        if tracker is not None:
+            # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
+            tracker.latched = new_latched  # type: ignore[assignment]
+            tracker.key = new_key  # type: ignore[assignment]  # not None whenever a tracker was passed
+        return ev
+
+    def _evaluate_states(self, obs: Any, env: Any, tracker: SubgoalTracker | None) -> tuple[
+            Evaluation, np.ndarray | None, bytes | None]:
+        """Read the states and return the (memoised) evaluation with the tracker's next latches."""
         vals = [f(obs) for f in self._state_fns] if not self._has_env_states else self._state_values(obs, env)
         try:
             try:  # the hot path: numpy states (arrays and scalars) keyed by their bytes
@@ -515,12 +549,7 @@ class PreconditionBN:
             hit = self._evaluate_uncached(vals, tracker)
             if key is not None and len(self._full_cache) < 65536:
                 self._full_cache[key] = hit
-        ev, new_latched, new_key = hit
-        if tracker is not None:
-            # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
-            tracker.latched = new_latched  # type: ignore[assignment]
-            tracker.key = new_key  # type: ignore[assignment]  # not None whenever a tracker was passed
-        return ev
+        return hit
 
     def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[
             Evaluation, np.ndarray | None, bytes | None]:

@@ -154,7 +154,13 @@ def make_bn() -> PreconditionBN:
         navigation=(0, 1, 2),
         noop_action=DONE,
         action_names=ACTION_NAMES,
+        memo_key=_patch_key,
     )
+
+
+def _patch_key(obs: Any) -> bytes:
+    """Every state reads the 3x3 patch ``image[2:5, 4:7]`` (front cell, agent's cell, their neighbours)."""
+    return obs["image"][2:5, 4:7].tobytes()
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):
