@@ -1,8 +1,16 @@
-"""Run MODE (raw | se) for N steps of the recorded plan (see callgrind.sh): same actions, same resets."""
+"""Run MODE (raw | se) for N steps of the recorded plan (see callgrind.sh): same actions, same resets.
+
+With WARM=K (environment variable) both modes first run K random-navigation steps on other seeds
+(SE with its BN, raw without), so the BN's memo has seen typical states: the steady state of a
+long training run. The warm-up costs the same at N = 0 and N steps, so it cancels out.
+"""
 
 import json
+import os
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from precondrl.experiments.registry import get_domain
 from precondrl.placements.wrappers import Enforcer
@@ -15,6 +23,15 @@ if mode == "se":
     env, actions = Enforcer(dom.make_env("raw"), dom.make_bn()), plan["se_actions"][:n]
 else:
     env, actions = dom.make_env("raw"), plan["executed"][:n]
+warm = int(os.environ.get("WARM", "0"))
+if warm:
+    rng, seed = np.random.default_rng(1), 100_000
+    env.reset(seed=seed)
+    for a in rng.integers(3, size=warm):
+        _, _, term, trunc, _ = env.step(int(a))
+        if term or trunc:
+            seed += 1
+            env.reset(seed=seed)
 env.reset(seed=seeds[0])
 k = 1
 for i, a in enumerate(actions):
