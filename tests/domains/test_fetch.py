@@ -84,6 +84,37 @@ def test_scripted_controller_with_se_gripper_picks_and_places():
     assert ungrounded == 0 and tracer.counts()["illegal"] == 0 and tracer.counts()["autofired"] >= episodes
 
 
+def test_se_targets_turn_pick_and_place_into_reaching():
+    """With g*'s target as the goal, a controller that only moves the gripper to it solves the task."""
+    env = make_env("se_targets")
+    wins, episodes = 0, 20
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep)
+        done = False
+        while not done:
+            action = np.clip((obs["desired_goal"] - obs["achieved_goal"]) * 10, -1, 1).astype(np.float32)
+            obs, reward, term, trunc, info = env.step(action)
+            assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+            done = term or trunc
+        wins += info["is_success"]
+    assert wins / episodes >= 0.9
+
+
+def test_subgoal_targets_validate_their_inputs():
+    from precondrl.core.errors import BNValidationError
+    from precondrl.domains.fetch import make_targets
+    from precondrl.placements.targets import SubgoalTargets
+
+    inner = make_env("se")
+    targets = make_targets()
+    with pytest.raises(BNValidationError, match="no target for subgoal"):
+        SubgoalTargets(inner, {k: v for k, v in targets.items() if k != "grasped"}, lambda o: o, 0.01)
+    with pytest.raises(BNValidationError, match="placement wrapper"):
+        SubgoalTargets(make_env("raw"), targets, lambda o: o, 0.01)
+    with pytest.raises(ValueError, match="distance_threshold"):
+        SubgoalTargets(inner, targets, lambda o: o, 0.0)
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3), st.floats(0.0, 0.05), st.floats(0.0, 0.05),
        st.floats(-1, 1), st.integers(0, 6))

@@ -63,7 +63,8 @@ from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction
 from precondrl.core.errors import ObservationLayoutError
 from precondrl.placements.compound import SlotSpec
 
-__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "check_observation", "GRIPPER"]
+__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "make_targets", "target_threshold",
+           "check_observation", "GRIPPER"]
 
 ENV_ID = "FetchPickAndPlace-v4"
 GRIPPER = 3
@@ -158,18 +159,42 @@ class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
         return obs, info
 
 
-def make_env(placement: Literal["raw", "baseline", "sv", "se", "sl"] = "baseline", *, tracer: Any = None,
+def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
+    """g*'s target for the gripper: the grasp zone's centre until the block is held, then the goal."""
+    th = th or FetchThresholds()
+    dz = (th.tau_above - th.tau_below) / 2  # the zone spans block_z - tau_below .. block_z + tau_above
+
+    def block(o: Any) -> np.ndarray:
+        return _o(o)[..., 3:6] + np.array([0.0, 0.0, dz])
+
+    def goal(o: Any) -> np.ndarray:
+        return o["desired_goal"]
+
+    return {"reached": block, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
+
+
+def target_threshold(th: FetchThresholds | None = None) -> float:
+    """The largest ball around the zone's centre inside the grasp zone (so a reached target is a legal grasp)."""
+    th = th or FetchThresholds()
+    return min(th.tau_reach, (th.tau_above + th.tau_below) / 2)
+
+
+def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl"] = "baseline", *,
+             tracer: Any = None,
              thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None,
              sl_head: Any = None, sl_training: bool = True, seed: int = 0, **_: Any) -> gym.Env[Any, Any]:
     """FetchPickAndPlace-v4 wrapped for a placement.
 
     ``sl``: a :class:`~precondrl.placements.compound_learner.CompoundLearner`; pass ``sl_head`` (the
     training env's ``head``) and ``sl_training=False`` for an evaluation env.
+    ``se_targets``: SE plus :class:`~precondrl.placements.targets.SubgoalTargets`: the policy's goal is
+    g*'s target (the block, then the goal) and its achieved goal the gripper, as in the taxi's legs.
     """
     import gymnasium_robotics
 
     from precondrl.placements.compound import CompoundEnforcer, CompoundObserver, CompoundVerifier
     from precondrl.placements.compound_learner import CompoundLearner
+    from precondrl.placements.targets import SubgoalTargets
 
     gym.register_envs(gymnasium_robotics)
     kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
@@ -180,10 +205,13 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "sl"] = "baseline
     bn, slot = make_bn(thresholds), make_slot(thresholds)
     if placement == "se":
         return CompoundEnforcer(env, bn, slot, tracer=tracer)
+    if placement == "se_targets":
+        return SubgoalTargets(CompoundEnforcer(env, bn, slot, tracer=tracer), make_targets(thresholds),
+                              achieved=lambda o: _o(o)[..., 0:3], distance_threshold=target_threshold(thresholds))
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
     if placement == "sl":
         return CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
     if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
-    raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se or sl")
+    raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se, se_targets or sl")

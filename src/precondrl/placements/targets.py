@@ -1,0 +1,80 @@
+"""Hand pi_theta the navigation target of the active subgoal g* (goal-conditioned envs, HER).
+
+The paper's taxi gives the policy the current leg's target (passenger, then destination); this
+wrapper does the same for any goal-conditioned env: the BN's g* picks which target the policy
+must bring its *achieved* point to, and the reward is the leg's sparse reward. On Fetch with SE the
+gripper is the BN's business, so the policy only moves the gripper: to the block while g* is
+``reached`` or ``grasped``, then to the goal. The env's own ``info["is_success"]`` (the task) is
+left untouched, so evaluation still measures the task.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from precondrl.core.errors import BNValidationError
+
+__all__ = ["SubgoalTargets"]
+
+Target = Callable[[Any], np.ndarray]
+
+
+class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Rewrite ``desired_goal`` / ``achieved_goal`` and the reward by the active subgoal.
+
+    Args:
+        env: a goal-dict env wrapped (somewhere inside) by a placement wrapper that exposes
+            ``evaluation`` (Observer, Enforcer, CompoundEnforcer, ...).
+        targets: subgoal name -> function of the observation giving that leg's target;
+            ``None`` is the key used once every subgoal holds. Every subgoal of the BN needs one.
+        achieved: function of the observation giving the point the policy moves.
+        distance_threshold: a leg is achieved when ``||achieved - target|| < distance_threshold``.
+
+    ``compute_reward(achieved, desired, info)`` is the leg reward (0 reached, -1 otherwise), a pure
+    function of the two goals, so HER relabelling stays consistent.
+
+    Raises:
+        BNValidationError: no placement wrapper inside, or a subgoal without a target.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], targets: Mapping[str | None, Target], achieved: Target,
+                 distance_threshold: float) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, targets=targets, achieved=achieved,
+                                                 distance_threshold=distance_threshold)
+        gym.Wrapper.__init__(self, env)
+        try:
+            bn = env.get_wrapper_attr("bn")
+        except AttributeError:
+            raise BNValidationError("SubgoalTargets needs a placement wrapper (e.g. CompoundEnforcer) inside it") from None
+        missing = [n for n in (*bn.subgoal_names, None) if n not in targets]
+        if missing:
+            raise BNValidationError(f"SubgoalTargets: no target for subgoal(s) {missing}; give one per subgoal "
+                                    "and one for None (every subgoal met)")
+        if not distance_threshold > 0:
+            raise ValueError(f"distance_threshold must be positive, got {distance_threshold!r}")
+        self.targets = dict(targets)
+        self.achieved = achieved
+        self.distance_threshold = float(distance_threshold)
+
+    def _rewrite(self, obs: Any) -> Any:
+        g = self.env.get_wrapper_attr("evaluation").active_subgoal_name
+        return {**obs, "achieved_goal": np.asarray(self.achieved(obs), dtype=obs["achieved_goal"].dtype),
+                "desired_goal": np.asarray(self.targets[g](obs), dtype=obs["desired_goal"].dtype)}
+
+    def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any) -> np.ndarray:
+        d = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        return (d < self.distance_threshold).astype(np.float32) - 1.0
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        return self._rewrite(obs), info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, _, terminated, truncated, info = self.env.step(action)
+        obs = self._rewrite(obs)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        return obs, reward, terminated, truncated, info
