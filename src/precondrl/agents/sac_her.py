@@ -191,7 +191,9 @@ class SACHERAgent:
         return sac_class(cfg.backend, cfg.torch_threads)(
             "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
-            learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts,
+            # a buffer larger than the run never fills: don't allocate (and checkpoint) the empty part
+            learning_rate=cfg.learning_rate, buffer_size=min(cfg.buffer_size, cfg.total_steps),
+            learning_starts=cfg.learning_starts,
             batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
             gradient_steps=cfg.gradient_steps, ent_coef=cfg.ent_coef, seed=cfg.seed, verbose=0,
             policy_kwargs={"net_arch": list(cfg.net_arch)},
