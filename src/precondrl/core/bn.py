@@ -513,7 +513,6 @@ class PreconditionBN:
             env: the env, needed only by states with ``source="env"``.
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
-        fast_key = None
         if self._memo_key is not None:
             fast_key = (self._memo_key(obs), None if tracker is None else tracker.key)
             hit = self._key_cache.get(fast_key)
