@@ -83,6 +83,7 @@ class FetchThresholds:
     tau_carry: float = 0.02
     tau_goal: float = 0.05
     window: int = 6
+    target_radius: float = 0.0075  # se_targets: the reach ball at the top of the grasp zone (see make_targets)
 
 
 def _o(obs: Any) -> np.ndarray:
@@ -160,9 +161,14 @@ class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
 
 
 def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
-    """g*'s target for the gripper: the grasp zone's centre until the block is held, then the goal."""
+    """g*'s target for the gripper: a ball inside the grasp zone until the block is held, then the goal.
+
+    The ball (radius ``target_radius``) touches the zone's top (``block_z + tau_above``), so its
+    bottom stays 5 mm below the cube's centre: above the height where the fingertips press on the
+    table (about 8 mm below), where friction keeps the fingers from closing.
+    """
     th = th or FetchThresholds()
-    dz = (th.tau_above - th.tau_below) / 2  # the zone spans block_z - tau_below .. block_z + tau_above
+    dz = th.tau_above - th.target_radius
 
     def block(o: Any) -> np.ndarray:
         return _o(o)[..., 3:6] + np.array([0.0, 0.0, dz])
@@ -174,9 +180,12 @@ def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
 
 
 def target_threshold(th: FetchThresholds | None = None) -> float:
-    """The largest ball around the zone's centre inside the grasp zone (so a reached target is a legal grasp)."""
+    """The reach radius of :func:`make_targets`, checked to lie inside the grasp zone (a reached target is a legal grasp)."""
     th = th or FetchThresholds()
-    return min(th.tau_reach, (th.tau_above + th.tau_below) / 2)
+    if not 0 < th.target_radius <= min(th.tau_reach, (th.tau_above + th.tau_below) / 2):
+        raise ValueError(f"target_radius {th.target_radius} must be positive and fit the grasp zone "
+                         f"(tau_reach {th.tau_reach}, height {th.tau_above + th.tau_below})")
+    return th.target_radius
 
 
 def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl"] = "baseline", *,
