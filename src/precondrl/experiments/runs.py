@@ -27,6 +27,7 @@ from precondrl.experiments.registry import PLACEMENTS, get_domain
 __all__ = ["EVAL_SEED", "evaluate_run", "load_agent", "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
+SV_PLACEMENTS = ("sv", "sv_block")  # verifiers on a baseline's weights (sv_block: no auto-firing)
 
 
 def _versions() -> dict[str, str]:
@@ -65,7 +66,7 @@ def _sl_spec(bn: Any) -> Any:
 def _train_placement(placement: str, agent: str = "ppo_rnd") -> str:
     # SV trains BN-unaware (exactly the baseline) and is applied at inference only; the taxi
     # trainer has its own BN-unaware SV mode (single legs, no gate)
-    return "baseline" if placement in ("sv", "sv_block") and agent != "gnn_her" else placement
+    return "baseline" if placement in SV_PLACEMENTS and agent != "gnn_her" else placement
 
 
 def _gnn_trainer(run: Path, config: dict[str, Any]) -> Any:
@@ -315,7 +316,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     if config.get("agent") == "gnn_her":
         return _evaluate_taxi(run, config, placement, episodes or 5000, seed)
     trained = _train_placement(config["placement"])
-    is_sv = placement in ("sv", "sv_block")
+    is_sv = placement in SV_PLACEMENTS
     if is_sv and trained != "baseline":
         raise PrecondError(f"SV is evaluated on a BN-unaware (baseline) policy; {str(run)!r} trained {trained!r}")
     if not is_sv and placement not in (config["placement"], trained):
@@ -398,8 +399,8 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
 
     # SV hands the policy the BN's legal set, so a blocked proposal falls back to the policy's own best
     # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
-    # Verifier still auto-fires a unique legal structural action and checks every action it passes.
-    masks = placement in ("sv", "sv_block") or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
+    # Verifier still checks every action it passes (and, for "sv", auto-fires a unique legal one).
+    masks = placement in SV_PLACEMENTS or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
     return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer),
                         policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
 
