@@ -63,6 +63,19 @@ def test_q_table_shapes_masks_and_terminal(net, graph):
     assert (v <= -graph.line_units(torch.tensor([g])) + 1e-5).all()
 
 
+def test_truncated_backprop_keeps_the_values_and_trains_every_part(graph):
+    torch.manual_seed(0)
+    m = GoalGNN(8, 10, grad_iterations=3)
+    v = m.node_values(graph, [2, 7])
+    with torch.no_grad():
+        assert torch.allclose(v, m.node_values(graph, [2, 7]), atol=1e-6)  # same function with or without grad
+    v.sum().backward()
+    for name, p in m.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name  # the encoder trains too (recalled h0)
+    with pytest.raises(GNNConfigError, match="grad_iterations"):
+        GoalGNN(8, 3, grad_iterations=4)
+
+
 def test_features_are_geometric_only(graph):
     # node inputs: 5 static + 4 goal-relative; nothing depends on shortest paths
     assert graph.static.shape[1] == GraphTensors.n_static
@@ -131,6 +144,52 @@ def test_replay_ring_overwrites_oldest():
     b = r.sample(np.random.default_rng(1), 20, her_ratio=1.0, uniform_per_goal=0)
     for nodes in b.node:
         assert 0 not in nodes  # the oldest transition is gone
+
+
+def test_replay_reach_flags_segments_that_end_on_their_goal_and_sweep_returns_every_move():
+    r = HERReplay(100, 10, 3)
+    r.add_episode([0, 1, 2], [0, 2, 1], [1, 2, 3], [9, 9, 9])  # goal 9 never reached
+    r.add_episode([4, 5], [1, 1], [5, 6], [6, 6])  # reached
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        b = r.sample(rng, 4, her_ratio=1.0, uniform_per_goal=0, sweep=True)
+        for g, nodes, nxt, reach in zip(b.goals, b.node, b.nxt, b.reach, strict=True):
+            assert reach > 0 and nxt[reach - 1] == g  # relabelled: the stretch ends on its goal
+            swept = set(zip(nodes[reach:].tolist(), nxt[reach:].tolist(), strict=True))
+            assert swept == {(0, 1), (1, 2), (2, 3), (4, 5), (5, 6)}
+    b = r.sample(rng, 20, her_ratio=0.0, uniform_per_goal=1)
+    for g, reach in zip(b.goals, b.reach, strict=True):
+        assert (reach > 0) == (g == 6)  # only the episode that reached its goal is a return bound
+    r.add_episode([0], [4], [7], [9])  # a slot past the declared width grows the move table
+    assert (0, 4, 7) in set(zip(*(a.tolist() for a in r.moves()), strict=True))
+
+
+def test_return_bound_lifts_td_targets_to_the_real_return(net):
+    tr = GNNHERTrainer(_tiny(steps=400, learning_starts=200, train_every=10_000, return_bound=True))
+    tr.train()
+    seen = []
+    orig = torch.nn.functional.huber_loss
+
+    def spy(pred, target, **kw):
+        seen.append(target.detach().clone())
+        return orig(pred, target, **kw)
+
+    torch.nn.functional.huber_loss = spy
+    try:
+        tr.rng = np.random.default_rng(5)
+        batch = tr.replay.sample(np.random.default_rng(5), tr.config.goals_per_batch, her_ratio=1.0, uniform_per_goal=0)
+        tr.rng = np.random.default_rng(5)
+        tr.config.her_ratio, tr.config.uniform_per_goal = 1.0, 0
+        tr._td_update()
+    finally:
+        torch.nn.functional.huber_loss = orig
+    assert len(seen) == len(batch.goals) and sum(batch.reach) > 0
+    for i, target in enumerate(seen):
+        r = batch.reach[i]
+        n, k = batch.node[i][:r], batch.slot[i][:r]
+        ret = -np.cumsum(tr.graph.cost[n, k].numpy()[::-1])[::-1]  # the real return to the goal
+        keep = n != batch.goals[i]
+        assert (target.numpy()[: keep.sum()] >= ret[keep] - 1e-5).all()
 
 
 # ------------------------------------------------------------------ training

@@ -14,9 +14,11 @@ Architecture (a recurrent, shared-weight message-passing net over the reversed s
 * **Propagation**: ``iterations`` applications of one layer (shared weights):
   ``msg(n <- m) = relu(A h_m + C h_n + E e_nm)`` over the out-neighbours ``m`` of ``n``
   (value flows backwards along streets), aggregated by masked max and mean, then
-  ``h_n <- LayerNorm(h_n + MLP([h_n, max, mean]))``. Information travels one hop per iteration, so
-  ``iterations`` is the receptive field in hops (the Astoria graph's hop diameter is 53; the
-  straight-line baseline below covers what lies beyond it).
+  ``h_n <- LayerNorm(h_n + MLP([h_n, max, mean, h0_n]))`` (the encoding is recalled every step).
+  Information travels one hop per iteration, so ``iterations`` is the receptive field in hops
+  (Astoria: 35 % of the held-out legs' shortest routes have more than 24 hops, the longest 57; the
+  straight-line baseline below covers what lies beyond it). ``grad_iterations`` truncates
+  backpropagation to the last iterations, so a deep receptive field costs mostly no-grad passes.
 * **Readout** (afterstate form): ``V(m | g) = -d_line(m, g) - softplus(MLP(h_m))`` (the true
   remaining distance is never below the straight line), ``V(g | g) = 0`` (terminal), and
   ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` with ``c`` the edge length in ``cost_unit`` metres;
@@ -32,7 +34,12 @@ refreshed every ``table_refresh`` env steps (a lagged actor). A gradient step ru
 ``future`` strategy (an achieved node later in the same episode); relabelled goals are restricted
 to ``goal_pool`` (the training endpoints) so held-out endpoints never become training goals. Each
 goal in a minibatch is trained on its HER segment plus ``uniform_per_goal`` transitions drawn from
-the whole buffer (valid: the reward does not depend on the goal except through termination).
+the whole buffer (valid: the reward does not depend on the goal except through termination),
+or with ``sweep`` on every distinct move stored so far (one forward already values every node, so
+a goal's full Bellman backup over the known moves is nearly free). With ``return_bound`` the TD
+target of a stretch that really reached its goal is never below that stretch's return (moves are
+deterministic, so the return bounds ``Q*`` from below): long routes teach in one update what
+one-step backups would take tens of target syncs to carry.
 
 Placements (the policy only navigates):
 
@@ -174,22 +181,28 @@ class GoalGNN(nn.Module):
     Args:
         hidden: width of node states.
         iterations: applications of the shared propagation layer (receptive field in hops).
+        grad_iterations: backpropagate through only the last this many iterations (0: all). The
+            layer is shared, so truncated backpropagation still trains it, and a receptive field
+            of the graph's hop diameter costs only a no-grad pass for the early hops.
 
     Raises:
-        GNNConfigError: ``hidden`` or ``iterations`` < 1.
+        GNNConfigError: ``hidden`` or ``iterations`` < 1, or ``grad_iterations`` outside 0..iterations.
     """
 
-    def __init__(self, hidden: int = 32, iterations: int = 32) -> None:
+    def __init__(self, hidden: int = 32, iterations: int = 32, grad_iterations: int = 0) -> None:
         super().__init__()
         if int(hidden) < 1 or int(iterations) < 1:
             raise GNNConfigError(f"hidden and iterations must be >= 1, got {hidden!r}, {iterations!r}")
+        if not 0 <= int(grad_iterations) <= int(iterations):
+            raise GNNConfigError(f"grad_iterations must be in 0..iterations ({iterations}), got {grad_iterations!r}")
         self.hidden, self.iterations = int(hidden), int(iterations)
+        self.grad_iterations = int(grad_iterations) or self.iterations
         h = self.hidden
         fin = GraphTensors.n_static + GraphTensors.n_goal
         self.enc = nn.Sequential(nn.Linear(fin, h), nn.ReLU(), nn.Linear(h, h))
         self.edge = nn.Linear(GraphTensors.n_edge, h)
         self.ac = nn.Linear(h, 2 * h)  # [A h_m | C h_n] in one matmul
-        self.upd = nn.Sequential(nn.Linear(3 * h, h), nn.ReLU(), nn.Linear(h, h))
+        self.upd = nn.Sequential(nn.Linear(4 * h, h), nn.ReLU(), nn.Linear(h, h))
         self.norm = nn.LayerNorm(h)
         self.out = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 1))
         self.forward_count = 0  # goal embeddings computed (for tests and profiling)
@@ -221,15 +234,28 @@ class GoalGNN(nn.Module):
         # once per forward; padded slots get a large negative bias so relu zeroes their messages
         e = self.edge(efeat) + (~mask)[None, :, :, None].float() * -1e4  # (B, N, D, H)
         deg = mask.sum(1).clamp(min=1).float()[None, :, None]
+        h0 = h
+        free = self.iterations - self.grad_iterations
+        if free and torch.is_grad_enabled():
+            with torch.no_grad():
+                h = self._propagate(h0, h0, e, deg, nbr, free)
+            h = self._propagate(h, h0, e, deg, nbr, self.grad_iterations)
+        else:
+            h = self._propagate(h0, h0, e, deg, nbr, self.iterations)
+        v = -line - nn.functional.softplus(self.out(h).squeeze(-1))
+        return v.masked_fill(is_goal.bool(), 0.0)
+
+    def _propagate(self, h: torch.Tensor, h0: torch.Tensor, e: torch.Tensor, deg: torch.Tensor, nbr: torch.Tensor,
+                   steps: int) -> torch.Tensor:
         h_dim = self.hidden
-        for _ in range(self.iterations):
+        for _ in range(steps):
             ac = self.ac(h)
             msg = torch.relu(ac[..., :h_dim][:, nbr] + ac[..., None, h_dim:] + e)
             mx = msg.amax(dim=2)  # messages are >= 0 and padded ones are 0: neutral for max and sum
             mean = msg.sum(dim=2) / deg
-            h = self.norm(h + self.upd(torch.cat([h, mx, mean], dim=-1)))
-        v = -line - nn.functional.softplus(self.out(h).squeeze(-1))
-        return v.masked_fill(is_goal.bool(), 0.0)
+            # h0 enters every step ("recall"): the encoder trains even through truncated backprop
+            h = self.norm(h + self.upd(torch.cat([h, mx, mean, h0], dim=-1)))
+        return h
 
     def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, N, D)`` ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)``; invalid slots ``-inf``."""
@@ -241,13 +267,18 @@ class GoalGNN(nn.Module):
 # ---------------------------------------------------------------------------------------------- replay
 @dataclass
 class GoalBatch:
-    """A minibatch grouped by goal: ``goals[i]`` is trained on transitions ``index[i]`` (buffer slots)."""
+    """A minibatch grouped by goal: ``goals[i]`` is trained on transitions ``node[i], slot[i], nxt[i]``.
+
+    ``reach[i] > 0`` says that the first ``reach[i]`` transitions of goal ``i`` are one contiguous
+    stretch of a real episode that ends on the goal (its return is a lower bound of ``Q*``).
+    """
 
     goals: np.ndarray
     node: list[np.ndarray]
     slot: list[np.ndarray]
     nxt: list[np.ndarray]
     n_relabelled: int = 0
+    reach: list[int] = field(default_factory=list)
 
 
 class HERReplay:
@@ -256,18 +287,27 @@ class HERReplay:
     Transitions of one episode are added together (:meth:`add_episode`) so an episode is contiguous;
     each remembers the absolute index one past its episode's end.
 
+    It also keeps the set of distinct moves ever stored (``(node, slot) -> next node``; street moves
+    are deterministic), so a goal can be trained on every move seen so far (``sample(sweep=True)``):
+    one GNN forward per goal already yields values for every node, so a full Bellman sweep over the
+    known moves costs little more than a few transitions.
+
     Args:
         capacity: maximum transitions kept (oldest dropped first).
+        n_nodes, n_slots: graph size and move slots (max out-degree; the move table grows if needed).
         goal_pool: ``(N,)`` bool: nodes allowed as (relabelled) training goals; None = all.
 
     Raises:
         GNNConfigError: capacity < 1.
     """
 
-    def __init__(self, capacity: int, n_nodes: int, *, goal_pool: np.ndarray | None = None) -> None:
-        if int(capacity) < 1:
-            raise GNNConfigError(f"replay capacity must be >= 1, got {capacity!r}")
+    def __init__(self, capacity: int, n_nodes: int, n_slots: int = 1, *, goal_pool: np.ndarray | None = None) -> None:
+        if int(capacity) < 1 or int(n_slots) < 1:
+            raise GNNConfigError(f"replay capacity and n_slots must be >= 1, got {capacity!r}, {n_slots!r}")
+        if int(n_nodes) < 1:
+            raise GNNConfigError(f"n_nodes must be >= 1, got {n_nodes!r}")
         self.capacity, self.n_nodes = int(capacity), int(n_nodes)
+        self.move_next = np.full((self.n_nodes, int(n_slots)), -1, dtype=np.int64)  # -1: never seen
         self.node = np.zeros(self.capacity, dtype=np.int32)
         self.slot = np.zeros(self.capacity, dtype=np.int8)
         self.nxt = np.zeros(self.capacity, dtype=np.int32)
@@ -299,17 +339,30 @@ class HERReplay:
         self.node[idx], self.slot[idx], self.nxt[idx], self.goal[idx] = node, slot, nxt, goal
         self.total += k
         self.ep_end[idx] = self.total
+        width = int(np.max(slot)) + 1
+        if width > self.move_next.shape[1]:  # a wider move table than declared: grow it
+            grown = np.full((self.n_nodes, width), -1, dtype=np.int64)
+            grown[:, : self.move_next.shape[1]] = self.move_next
+            self.move_next = grown
+        self.move_next[np.asarray(node), np.asarray(slot)] = nxt
+
+    def moves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every distinct move stored so far: ``(node, slot, next)`` arrays."""
+        n, k = np.nonzero(self.move_next >= 0)
+        return n, k, self.move_next[n, k]
 
     def _oldest(self) -> int:
         return max(0, self.total - self.capacity)
 
     def sample(
-        self, rng: np.random.Generator, n_goals: int, *, her_ratio: float = 0.8, uniform_per_goal: int = 256, max_segment: int = 256
+        self, rng: np.random.Generator, n_goals: int, *, her_ratio: float = 0.8, uniform_per_goal: int = 256,
+        max_segment: int = 256, sweep: bool = False,
     ) -> GoalBatch:
         """Draw ``n_goals`` anchor transitions; relabel each (prob ``her_ratio``) with a future achieved node.
 
         Each goal's transitions are the anchor's episode segment up to that goal (the HER
-        transitions) plus ``uniform_per_goal`` uniform buffer transitions.
+        transitions) plus ``uniform_per_goal`` uniform buffer transitions, or (``sweep``) every
+        distinct move stored.
 
         Raises:
             GNNConfigError: the buffer is empty or an argument is out of range.
@@ -319,7 +372,8 @@ class HERReplay:
         if n_goals < 1 or not 0.0 <= her_ratio <= 1.0 or uniform_per_goal < 0:
             raise GNNConfigError(f"bad sample args n_goals={n_goals}, her_ratio={her_ratio}, uniform_per_goal={uniform_per_goal}")
         lo, size, cap = self._oldest(), len(self), self.capacity
-        goals, nodes, slots, nxts = [], [], [], []
+        swept = self.moves() if sweep else None
+        goals, nodes, slots, nxts, reach = [], [], [], [], []
         n_rel = 0
         for _ in range(n_goals):
             t = lo + int(rng.integers(size))
@@ -335,16 +389,22 @@ class HERReplay:
                     seg_end = t + int((j - t % cap) % cap) + 1
                     n_rel += 1
             seg = np.arange(t, min(seg_end, t + max_segment)) % cap
-            uni = (lo + rng.integers(size, size=uniform_per_goal)) % cap
-            idx = np.concatenate([seg, uni])
+            reach.append(len(seg) if self.nxt[seg[-1]] == goal else 0)
             goals.append(goal)
-            nodes.append(self.node[idx].astype(np.int64))
-            slots.append(self.slot[idx].astype(np.int64))
-            nxts.append(self.nxt[idx].astype(np.int64))
-        return GoalBatch(np.asarray(goals, dtype=np.int64), nodes, slots, nxts, n_rel)
+            if swept is None:
+                idx = np.concatenate([seg, (lo + rng.integers(size, size=uniform_per_goal)) % cap])
+                nodes.append(self.node[idx].astype(np.int64))
+                slots.append(self.slot[idx].astype(np.int64))
+                nxts.append(self.nxt[idx].astype(np.int64))
+            else:
+                nodes.append(np.concatenate([self.node[seg], swept[0]]).astype(np.int64))
+                slots.append(np.concatenate([self.slot[seg], swept[1]]).astype(np.int64))
+                nxts.append(np.concatenate([self.nxt[seg], swept[2]]).astype(np.int64))
+        return GoalBatch(np.asarray(goals, dtype=np.int64), nodes, slots, nxts, n_rel, reach)
 
     def state_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("node", "slot", "nxt", "goal", "ep_end", "total", "goal_pool", "capacity")}
+        keys = ("node", "slot", "nxt", "goal", "ep_end", "total", "goal_pool", "capacity", "move_next")
+        return {k: getattr(self, k) for k in keys}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if int(state["capacity"]) != self.capacity:
@@ -352,6 +412,11 @@ class HERReplay:
         for k in ("node", "slot", "nxt", "goal", "ep_end", "goal_pool"):
             setattr(self, k, np.asarray(state[k]).copy())
         self.total = int(state["total"])
+        if "move_next" in state:
+            self.move_next = np.asarray(state["move_next"]).copy()
+        else:  # checkpoints from before the move table: rebuild it from the kept transitions
+            live = np.arange(len(self))
+            self.move_next[self.node[live], self.slot[live]] = self.nxt[live]
 
 
 # ---------------------------------------------------------------------------------------------- policy
@@ -428,6 +493,7 @@ class GNNHERConfig:
     steps: int = 1_000_000
     hidden: int = 32
     iterations: int = 24
+    grad_iterations: int = 0
     cost_unit: float = 100.0
     lr: float = 1e-3
     n_envs: int = 16
@@ -439,6 +505,8 @@ class GNNHERConfig:
     goals_per_batch: int = 8
     uniform_per_goal: int = 256
     her_ratio: float = 0.8
+    return_bound: bool = True
+    sweep: bool = False
     target_every: int = 50
     eps_start: float = 0.5
     eps_end: float = 0.05
@@ -518,11 +586,11 @@ class GNNHERTrainer:
         self.rng = np.random.default_rng(c.seed)
         self.torch_gen = torch.Generator().manual_seed(c.seed)
         torch.manual_seed(c.seed)
-        self.model = GoalGNN(c.hidden, c.iterations)
-        self.target = GoalGNN(c.hidden, c.iterations)
+        self.model = GoalGNN(c.hidden, c.iterations, c.grad_iterations)
+        self.target = GoalGNN(c.hidden, c.iterations, c.grad_iterations)
         self.target.load_state_dict(self.model.state_dict())
         self.optim = torch.optim.Adam(self.model.parameters(), lr=c.lr)
-        self.replay = HERReplay(c.buffer_size, net.n_nodes, goal_pool=pool)
+        self.replay = HERReplay(c.buffer_size, net.n_nodes, net.max_degree, goal_pool=pool)
         self.bn = make_bn(net)
         self.p_head: nn.Module | None = None
         if c.placement == "sl":
@@ -567,7 +635,8 @@ class GNNHERTrainer:
     # ------------------------------------------------------------------ learning
     def _td_update(self) -> float:
         c = self.config
-        batch = self.replay.sample(self.rng, c.goals_per_batch, her_ratio=c.her_ratio, uniform_per_goal=c.uniform_per_goal)
+        batch = self.replay.sample(self.rng, c.goals_per_batch, her_ratio=c.her_ratio, uniform_per_goal=c.uniform_per_goal,
+                                   sweep=c.sweep)
         goals = torch.as_tensor(batch.goals)
         v = self.model.node_values(self.graph, goals)
         q = self.model.q_values(self.graph, goals, values=v)
@@ -579,13 +648,17 @@ class GNNHERTrainer:
         for i in range(len(batch.goals)):
             n, k, m = (torch.as_tensor(a) for a in (batch.node[i], batch.slot[i], batch.nxt[i]))
             g = int(batch.goals[i])
+            cost = self.graph.cost[n, k]
+            target = -cost + torch.where(m == g, torch.zeros(()), v_next[i, m])
+            r = batch.reach[i] if c.return_bound and batch.reach else 0
+            if r > 0:  # the stretch's real return to g bounds Q* from below (deterministic moves)
+                ret = -torch.flip(torch.cumsum(torch.flip(cost[:r], (0,)), 0), (0,))
+                target[:r] = torch.maximum(target[:r], ret)
             keep = n != g  # transitions leaving the goal are post-terminal
-            n, k, m = n[keep], k[keep], m[keep]
+            n, k, target = n[keep], k[keep], target[keep]
             if n.numel() == 0:
                 continue
             pred = q[i, n, k]
-            done = m == g
-            target = -self.graph.cost[n, k] + torch.where(done, torch.zeros(()), v_next[i, m])
             losses.append(nn.functional.huber_loss(pred, target, delta=c.huber_delta, reduction="mean"))
         if not losses:
             return float("nan")
@@ -754,7 +827,7 @@ class GNNHERTrainer:
         _atomic_torch_save(self.state_dict(), p)
         return p
 
-    _RELEVANT = ("placement", "graph", "hidden", "iterations", "cost_unit", "buffer_size", "held_out_fraction", "split_seed", "seed")
+    _RELEVANT = ("placement", "graph", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size", "held_out_fraction", "split_seed", "seed")
 
     def _load(self, path: Path) -> None:
         state = torch.load(path, weights_only=False)

@@ -83,6 +83,7 @@ class FetchThresholds:
     tau_carry: float = 0.02
     tau_goal: float = 0.05
     window: int = 6
+    still: bool = True  # SE: the arm stands still while the fingers close (SlotSpec.still)
     target_radius: float = 0.0075  # se_targets: the reach ball at the top of the grasp zone (see make_targets)
 
 
@@ -148,7 +149,7 @@ def make_slot(th: FetchThresholds | None = None) -> SlotSpec:
     """The gripper slot: -1 closes, +1 opens; kept closed while holding and inside the grasp window."""
     th = th or FetchThresholds()
     return SlotSpec("grasp", GRIPPER, fire_value=-1.0, idle_value=1.0, hold="holding", keep="reached",
-                    window=th.window)
+                    window=th.window, still=th.still)
 
 
 class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):

@@ -48,6 +48,9 @@ class SlotSpec:
         hold: rule over BN names under which a firing is kept up (``"holding"``).
         keep: rule that must hold to keep firing inside the window after a firing (``"reached"``).
         window: steps a firing is kept up while ``keep`` holds (fingers take steps to close).
+        still: under SE, the motion entries are zeroed while a firing is under way (rule or window,
+            not hold): the end-effector stands still while the fingers close, as a grasp primitive
+            does; the policy's motion resumes once ``hold`` holds.
     """
 
     structural: str
@@ -57,6 +60,7 @@ class SlotSpec:
     hold: str = "false"
     keep: str = "false"
     window: int = 0
+    still: bool = False
 
     def fires(self, value: float) -> bool:
         """Whether a policy's slot value asks for the structural action (closer to fire than idle)."""
@@ -237,6 +241,6 @@ class CompoundEnforcer(CompoundObserver):
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         motion = self._check(action, self._full_dim - 1)
         a = np.empty(self._full_dim, dtype=np.float32)
-        a[self._keep] = motion
+        a[self._keep] = 0.0 if self.slot.still and reason in ("rule", "window") else motion
         a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
         return a, "autofired" if allowed and not self._firing else None
