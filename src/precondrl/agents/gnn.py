@@ -827,7 +827,8 @@ class GNNHERTrainer:
         _atomic_torch_save(self.state_dict(), p)
         return p
 
-    _RELEVANT = ("placement", "graph", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size", "held_out_fraction", "split_seed", "seed")
+    _RELEVANT = ("placement", "graph", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size",
+                 "held_out_fraction", "split_seed", "seed")
 
     def _load(self, path: Path) -> None:
         state = torch.load(path, weights_only=False)
