@@ -113,6 +113,19 @@ def test_subgoal_targets_validate_their_inputs():
         SubgoalTargets(make_env("raw"), targets, lambda o: o, 0.01)
     with pytest.raises(ValueError, match="distance_threshold"):
         SubgoalTargets(inner, targets, lambda o: o, 0.0)
+    with pytest.raises(ValueError, match="exactly one"):
+        SubgoalTargets(inner, targets, lambda o: o)
+
+
+def test_reaching_the_block_target_is_exactly_a_legal_grasp_zone():
+    from precondrl.domains.fetch import target_within
+
+    bn, within = make_bn(), target_within()
+    block = np.array([1.3, 0.75, 0.425])
+    rng = np.random.default_rng(0)
+    for off in rng.uniform(-0.03, 0.03, size=(300, 3)):
+        ev = bn.evaluate(_obs(grip=tuple(block + off), block=tuple(block), widths=(0.05, 0.05)))
+        assert bool(within(block + off, block)) == bool(ev.values()["gripper_at_block"]) == bool(ev.legal[0])
 
 
 @settings(max_examples=200, deadline=None)

@@ -63,7 +63,7 @@ from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction
 from precondrl.core.errors import ObservationLayoutError
 from precondrl.placements.compound import SlotSpec
 
-__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "make_targets", "target_threshold",
+__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "make_targets", "target_within",
            "check_observation", "GRIPPER"]
 
 ENV_ID = "FetchPickAndPlace-v4"
@@ -84,11 +84,15 @@ class FetchThresholds:
     tau_goal: float = 0.05
     window: int = 6
     still: bool = True  # SE: the arm stands still while the fingers close (SlotSpec.still)
-    target_radius: float = 0.0075  # se_targets: the reach ball at the top of the grasp zone (see make_targets)
 
 
 def _o(obs: Any) -> np.ndarray:
     return obs["observation"]
+
+
+def _in_zone(d: np.ndarray, th: FetchThresholds) -> Any:
+    """Offset ``d`` (gripper minus block) inside the grasp zone (``gripper_at_block``)."""
+    return (np.linalg.norm(d[..., :2], axis=-1) < th.tau_reach) & (d[..., 2] > -th.tau_below) & (d[..., 2] < th.tau_above)
 
 
 def check_observation(obs: Any) -> None:
@@ -117,8 +121,7 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
     ]
 
     def at_block(g: np.ndarray, b: np.ndarray) -> Any:
-        dz = g[..., 2] - b[..., 2]
-        return (np.linalg.norm(g[..., :2] - b[..., :2], axis=-1) < th.tau_reach) & (dz > -th.tau_below) & (dz < th.tau_above)
+        return _in_zone(g - b, th)
 
     predicates = [
         Predicate("gripper_at_block", ("gripper_pos", "block_pos"), at_block),
@@ -161,18 +164,11 @@ class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
         return obs, info
 
 
-def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
-    """g*'s target for the gripper: a ball inside the grasp zone until the block is held, then the goal.
-
-    The ball (radius ``target_radius``) touches the zone's top (``block_z + tau_above``), so its
-    bottom stays 5 mm below the cube's centre: above the height where the fingertips press on the
-    table (about 8 mm below), where friction keeps the fingers from closing.
-    """
-    th = th or FetchThresholds()
-    dz = th.tau_above - th.target_radius
+def make_targets() -> dict[str | None, Any]:
+    """g*'s target for the gripper: the block until it is held, then the goal (see :func:`target_within`)."""
 
     def block(o: Any) -> np.ndarray:
-        return _o(o)[..., 3:6] + np.array([0.0, 0.0, dz])
+        return _o(o)[..., 3:6]
 
     def goal(o: Any) -> np.ndarray:
         return o["desired_goal"]
@@ -180,13 +176,18 @@ def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
     return {"reached": block, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
 
 
-def target_threshold(th: FetchThresholds | None = None) -> float:
-    """The reach radius of :func:`make_targets`, checked to lie inside the grasp zone (a reached target is a legal grasp)."""
+def target_within(th: FetchThresholds | None = None) -> Any:
+    """The leg test of :func:`make_targets`: the gripper inside the grasp zone around the target.
+
+    Around the block it is exactly ``gripper_at_block`` (a reached target is a legal grasp); around
+    the goal, with the block held between the fingers, it puts the block within the env's 0.05 m.
+    """
     th = th or FetchThresholds()
-    if not 0 < th.target_radius <= min(th.tau_reach, (th.tau_above + th.tau_below) / 2):
-        raise ValueError(f"target_radius {th.target_radius} must be positive and fit the grasp zone "
-                         f"(tau_reach {th.tau_reach}, height {th.tau_above + th.tau_below})")
-    return th.target_radius
+
+    def within(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+        return _in_zone(achieved - desired, th)
+
+    return within
 
 
 def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl"] = "baseline", *,
@@ -216,8 +217,8 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     if placement == "se":
         return CompoundEnforcer(env, bn, slot, tracer=tracer)
     if placement == "se_targets":
-        return SubgoalTargets(CompoundEnforcer(env, bn, slot, tracer=tracer), make_targets(thresholds),
-                              achieved=lambda o: _o(o)[..., 0:3], distance_threshold=target_threshold(thresholds))
+        return SubgoalTargets(CompoundEnforcer(env, bn, slot, tracer=tracer), make_targets(),
+                              achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
     if placement == "sl":

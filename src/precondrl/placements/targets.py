@@ -33,18 +33,22 @@ class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructo
             ``None`` is the key used once every subgoal holds. Every subgoal of the BN needs one.
         achieved: function of the observation giving the point the policy moves.
         distance_threshold: a leg is achieved when ``||achieved - target|| < distance_threshold``.
+        within: instead of a distance, ``within(achieved, desired) -> bool array`` (batched over
+            leading axes), e.g. a box around the target; give exactly one of the two.
 
     ``compute_reward(achieved, desired, info)`` is the leg reward (0 reached, -1 otherwise), a pure
     function of the two goals, so HER relabelling stays consistent.
 
     Raises:
         BNValidationError: no placement wrapper inside, or a subgoal without a target.
+        ValueError: neither or both of ``distance_threshold`` and ``within``, or a threshold <= 0.
     """
 
     def __init__(self, env: gym.Env[Any, Any], targets: Mapping[str | None, Target], achieved: Target,
-                 distance_threshold: float) -> None:
+                 distance_threshold: float | None = None,
+                 within: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, targets=targets, achieved=achieved,
-                                                 distance_threshold=distance_threshold)
+                                                 distance_threshold=distance_threshold, within=within)
         gym.Wrapper.__init__(self, env)
         try:
             bn = env.get_wrapper_attr("bn")
@@ -54,11 +58,14 @@ class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructo
         if missing:
             raise BNValidationError(f"SubgoalTargets: no target for subgoal(s) {missing}; give one per subgoal "
                                     "and one for None (every subgoal met)")
-        if not distance_threshold > 0:
+        if (distance_threshold is None) == (within is None):
+            raise ValueError("give SubgoalTargets exactly one of distance_threshold and within")
+        if distance_threshold is not None and not distance_threshold > 0:
             raise ValueError(f"distance_threshold must be positive, got {distance_threshold!r}")
         self.targets = dict(targets)
         self.achieved = achieved
-        self.distance_threshold = float(distance_threshold)
+        self.distance_threshold = distance_threshold
+        self.within = within
 
     def _rewrite(self, obs: Any) -> Any:
         g = self.env.get_wrapper_attr("evaluation").active_subgoal_name
@@ -66,8 +73,9 @@ class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructo
                 "desired_goal": np.asarray(self.targets[g](obs), dtype=obs["desired_goal"].dtype)}
 
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any) -> np.ndarray:
-        d = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
-        return (d < self.distance_threshold).astype(np.float32) - 1.0
+        a, d = np.asarray(achieved_goal), np.asarray(desired_goal)
+        hit = self.within(a, d) if self.within is not None else np.linalg.norm(a - d, axis=-1) < self.distance_threshold
+        return np.asarray(hit).astype(np.float32) - 1.0
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
