@@ -16,6 +16,7 @@ from precondrl.agents.gnn import (  # noqa: E402
     GNNHERConfig,
     GNNHERTrainer,
     GoalGNN,
+    GoalVIN,
     GraphTensors,
     HERReplay,
     QTablePolicy,
@@ -74,6 +75,28 @@ def test_truncated_backprop_keeps_the_values_and_trains_every_part(graph):
         assert p.grad is not None and p.grad.abs().sum() > 0, name  # the encoder trains too (recalled h0)
     with pytest.raises(GNNConfigError, match="grad_iterations"):
         GoalGNN(8, 3, grad_iterations=4)
+
+
+def test_vin_values_are_the_best_routes_under_its_learned_costs(net, graph):
+    import networkx as nx
+
+    torch.manual_seed(0)
+    m = GoalVIN(8, iterations=net.n_nodes)  # enough backups for every route of the graph
+    with torch.no_grad():
+        c_hat = m.move_costs(graph).numpy()
+        v = m.node_values(graph, [4, 9]).numpy()
+        q = m.q_values(graph, [4]).numpy()
+    dg = nx.DiGraph()
+    for i in range(net.n_nodes):
+        for k in range(net.degree[i]):
+            dg.add_edge(i, int(net.neighbors[i, k]), w=float(c_hat[i, k]))
+    for row, goal in enumerate((4, 9)):
+        dist = nx.single_source_dijkstra_path_length(dg.reverse(), goal, weight="w")
+        assert np.allclose(v[row], [-dist[i] for i in range(net.n_nodes)], atol=1e-4)
+    assert (c_hat[graph.mask.numpy()] > 0).all()
+    assert np.isinf(q[0][~graph.mask.numpy()]).all() and q.shape == (1, net.n_nodes, net.max_degree)
+    with pytest.raises(GNNConfigError, match="arch"):
+        GNNHERConfig(arch="transformer").validate()
 
 
 def test_features_are_geometric_only(graph):
@@ -216,6 +239,24 @@ def _random_walk_success(net, trips, seed=0):
         return int(rng.integers(net.degree[int(o[0])]))
 
     return evaluate_policy(net, walk, trips, placement="se")["success_rate"]
+
+
+def test_tiny_vin_training_learns_the_move_costs(net):
+    """The VIN plans by construction (even untrained it routes by hop count), so what training must
+    show is its cost model approaching the real move lengths, and routes getting shorter."""
+    tr = GNNHERTrainer(_tiny(steps=4000, arch="vin", iterations=40, train_every=8, goals_per_batch=8, sweep=True))
+    trips = make_eval_trips(net, tr.split, 60, seed=1)
+    mask = tr.graph.mask
+
+    def cost_error():
+        with torch.no_grad():
+            return float((tr.model.move_costs(tr.graph) - tr.graph.cost)[mask].abs().mean())
+
+    err0, spl0 = cost_error(), evaluate_trainer(tr, trips)["spl"]
+    tr.train()
+    err1, row = cost_error(), evaluate_trainer(tr, trips)
+    assert err1 < 0.8 * err0, (err0, err1)
+    assert row["spl"] > spl0 and row["success_rate"] >= 0.95
 
 
 def test_tiny_training_beats_random_walk(net):

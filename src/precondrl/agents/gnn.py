@@ -24,6 +24,10 @@ Architecture (a recurrent, shared-weight message-passing net over the reversed s
   ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` with ``c`` the edge length in ``cost_unit`` metres;
   invalid slots are ``-inf``.
 
+``arch="vin"`` swaps in :class:`GoalVIN`, a value-iteration graph network (GVIN): the same inputs,
+but the propagation is a built-in max-plus Bellman backup over a learned move-cost model, so what it
+learns is the cost of a move, not the routing algorithm (see its docstring).
+
 Training (:class:`GNNHERTrainer`): DQN with double-Q targets on (node, slot, next node, goal)
 transitions, reward ``-edge_length / cost_unit``, termination on reaching the goal, a hard-synced
 target network, epsilon-greedy exploration and a Huber loss. ``n_envs`` envs step in lockstep;
@@ -78,6 +82,8 @@ __all__ = [
     "GNNHERTrainer",
     "GoalBatch",
     "GoalGNN",
+    "GoalVIN",
+    "GoalValueNet",
     "GraphTensors",
     "HERReplay",
     "QTablePolicy",
@@ -175,7 +181,23 @@ class GraphTensors:
 
 
 # ---------------------------------------------------------------------------------------------- network
-class GoalGNN(nn.Module):
+class GoalValueNet(nn.Module):
+    """A goal-conditioned value net over a street graph: ``node_values`` for all nodes per goal."""
+
+    forward_count: int  # goal value maps computed (for tests and profiling)
+
+    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
+        """``(B, N)`` values ``V(n | g)`` in cost units (0 at the goal) for each goal."""
+        raise NotImplementedError
+
+    def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N, D)`` ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)``; invalid slots ``-inf``."""
+        v = self.node_values(graph, goals) if values is None else values
+        q = -graph.cost[None] + v[:, graph.nbr]
+        return q.masked_fill(~graph.mask[None], float("-inf"))
+
+
+class GoalGNN(GoalValueNet):
     """Goal-conditioned recurrent message-passing Q network (see the module docstring).
 
     Args:
@@ -257,11 +279,64 @@ class GoalGNN(nn.Module):
             h = self.norm(h + self.upd(torch.cat([h, mx, mean, h0], dim=-1)))
         return h
 
+
+class GoalVIN(GoalValueNet):
+    """A value-iteration graph network (GVIN, Niu et al. 2018): learned move costs, max-plus propagation.
+
+    ``c_hat(n, k) = softplus(MLP(edge features))`` (the edge's length and heading and both end nodes'
+    static features; nothing goal- or route-specific) is a learned cost per move; a value map starts
+    from a learned straight-line heuristic ``V_0(n | g) = -a d_line(n, g) - b`` and is propagated by
+    ``iterations`` Bellman backups ``V(n) <- max_k [-c_hat(n, k) + V(nbr(n, k))]``, ``V(g | g) = 0``,
+    over the reversed street graph. Nodes within ``iterations`` moves of the goal get the value of
+    their best route under ``c_hat``; only ``c_hat`` and the heuristic are learned, from the TD
+    targets like :class:`GoalGNN`. The planning step is built into the architecture (as in a value
+    iteration network): what this net learns is the cost model, not the algorithm.
+
+    Args:
+        hidden: width of the cost MLP.
+        iterations: Bellman backups per forward (at least the longest route's moves: 57 on Astoria).
+
+    Raises:
+        GNNConfigError: ``hidden`` or ``iterations`` < 1.
+    """
+
+    def __init__(self, hidden: int = 32, iterations: int = 80) -> None:
+        super().__init__()
+        if int(hidden) < 1 or int(iterations) < 1:
+            raise GNNConfigError(f"hidden and iterations must be >= 1, got {hidden!r}, {iterations!r}")
+        self.hidden, self.iterations = int(hidden), int(iterations)
+        fin = 3 + 2 * GraphTensors.n_static
+        self.cost_net = nn.Sequential(nn.Linear(fin, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.heuristic = nn.Parameter(torch.zeros(2))  # softplus -> (a - 1, b) of V_0
+        self.forward_count = 0
+
+    def move_costs(self, graph: GraphTensors) -> torch.Tensor:
+        """``(N, D)`` learned move costs (>= 0; padded slots are masked by the caller)."""
+        feat = torch.cat([graph.cost[..., None], graph.heading, graph.static[:, None, :].expand(-1, graph.n_slots, -1),
+                          graph.static[graph.nbr]], dim=-1)
+        return nn.functional.softplus(self.cost_net(feat).squeeze(-1))
+
+    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
+        g = graph.check_goals(goals)
+        b = g.numel()
+        self.forward_count += b
+        is_goal = torch.zeros(b, graph.n_nodes, dtype=torch.bool)
+        is_goal[torch.arange(b), g] = True
+        a, bias = nn.functional.softplus(self.heuristic)
+        v = (-(1.0 + a) * graph.line_units(g) - bias).masked_fill(is_goal, 0.0)
+        step = (-self.move_costs(graph)).masked_fill(~graph.mask, float("-inf"))[None]
+        for _ in range(self.iterations):
+            v = (step + v[:, graph.nbr]).amax(dim=-1).masked_fill(is_goal, 0.0)
+        return v
+
     def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B, N, D)`` ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)``; invalid slots ``-inf``."""
+        """``(B, N, D)`` ``Q(n, k | g) = -c_hat(n, k) + V(nbr(n, k) | g)``: the net's own cost model, so
+        acting greedily follows the route its value map was planned on (the TD target still uses the
+        real reward)."""
         v = self.node_values(graph, goals) if values is None else values
-        q = -graph.cost[None] + v[:, graph.nbr]
+        q = -self.move_costs(graph)[None] + v[:, graph.nbr]
         return q.masked_fill(~graph.mask[None], float("-inf"))
+
 
 
 # ---------------------------------------------------------------------------------------------- replay
@@ -427,7 +502,7 @@ class QTablePolicy:
     goal is computed once (one GNN forward) and reused for the whole leg and later legs.
 
     Args:
-        model: the trained :class:`GoalGNN`.
+        model: the trained :class:`GoalValueNet` (:class:`GoalGNN` or :class:`GoalVIN`).
         graph: the graph tensors.
         batch: goals per forward when precomputing.
         epsilon: probability of a uniformly random valid slot instead of the greedy one (0: greedy;
@@ -439,7 +514,7 @@ class QTablePolicy:
     """
 
     def __init__(
-        self, model: GoalGNN, graph: GraphTensors, *, batch: int = 32, epsilon: float = 0.0, seed: int | None = 0
+        self, model: GoalValueNet, graph: GraphTensors, *, batch: int = 32, epsilon: float = 0.0, seed: int | None = 0
     ) -> None:
         if not 0.0 <= float(epsilon) <= 1.0:
             raise GNNConfigError(f"epsilon must be in [0, 1], got {epsilon!r}")
@@ -492,6 +567,7 @@ class GNNHERConfig:
     seed: int = 0
     steps: int = 1_000_000
     hidden: int = 32
+    arch: str = "mpnn"
     iterations: int = 24
     grad_iterations: int = 0
     cost_unit: float = 100.0
@@ -530,6 +606,8 @@ class GNNHERConfig:
         """Raises: GNNConfigError: an out-of-range value."""
         if self.placement not in ("se", "sv", "sl"):
             raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
+        if self.arch not in ("mpnn", "vin"):
+            raise GNNConfigError(f"arch must be 'mpnn' (GoalGNN) or 'vin' (GoalVIN), got {self.arch!r}")
         ints = ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every")
         for name in ints:
             v = getattr(self, name)
@@ -586,8 +664,7 @@ class GNNHERTrainer:
         self.rng = np.random.default_rng(c.seed)
         self.torch_gen = torch.Generator().manual_seed(c.seed)
         torch.manual_seed(c.seed)
-        self.model = GoalGNN(c.hidden, c.iterations, c.grad_iterations)
-        self.target = GoalGNN(c.hidden, c.iterations, c.grad_iterations)
+        self.model, self.target = self._make_model(), self._make_model()
         self.target.load_state_dict(self.model.state_dict())
         self.optim = torch.optim.Adam(self.model.parameters(), lr=c.lr)
         self.replay = HERReplay(c.buffer_size, net.n_nodes, net.max_degree, goal_pool=pool)
@@ -617,6 +694,12 @@ class GNNHERTrainer:
                 self._load(ck)
             else:
                 cfg_path.write_text(json.dumps(asdict(c), indent=2, sort_keys=True))
+
+    def _make_model(self) -> GoalValueNet:
+        c = self.config
+        if c.arch == "vin":
+            return GoalVIN(c.hidden, c.iterations)
+        return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 
     # ------------------------------------------------------------------ envs
     def _make_envs(self) -> list[Any]:
@@ -827,13 +910,14 @@ class GNNHERTrainer:
         _atomic_torch_save(self.state_dict(), p)
         return p
 
-    _RELEVANT = ("placement", "graph", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size",
+    _RELEVANT = ("placement", "graph", "arch", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size",
                  "held_out_fraction", "split_seed", "seed")
 
     def _load(self, path: Path) -> None:
         state = torch.load(path, weights_only=False)
         old = state["config"]
-        diff = [k for k in self._RELEVANT if old.get(k) != getattr(self.config, k)]
+        defaults = GNNHERConfig()  # fields added after a checkpoint was written take their defaults
+        diff = [k for k in self._RELEVANT if old.get(k, getattr(defaults, k)) != getattr(self.config, k)]
         if diff:
             raise GNNConfigError(f"checkpoint {path} was made with a different config ({', '.join(diff)}); use another run dir")
         self.model.load_state_dict(state["model"])
