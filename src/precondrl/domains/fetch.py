@@ -80,7 +80,7 @@ class FetchThresholds:
     tau_above: float = 0.01
     tau_open: float = 0.08
     tau_closed: float = 0.06
-    tau_carry: float = 0.02
+    tau_carry: float = 0.04
     tau_goal: float = 0.05
     window: int = 6
     still: bool = True  # SE: the arm stands still while the fingers close (SlotSpec.still)
