@@ -241,10 +241,12 @@ def _random_walk_success(net, trips, seed=0):
     return evaluate_policy(net, walk, trips, placement="se")["success_rate"]
 
 
-def test_tiny_vin_training_learns_the_move_costs(net):
+@pytest.mark.parametrize("cost_loss", [0.0, 1.0])
+def test_tiny_vin_training_learns_the_move_costs(net, cost_loss):
     """The VIN plans by construction (even untrained it routes by hop count), so what training must
     show is its cost model approaching the real move lengths, and routes getting shorter."""
-    tr = GNNHERTrainer(_tiny(steps=4000, arch="vin", iterations=40, train_every=8, goals_per_batch=8, sweep=True))
+    tr = GNNHERTrainer(_tiny(steps=4000, arch="vin", iterations=40, train_every=8, goals_per_batch=8, sweep=True,
+                             cost_loss=cost_loss))
     trips = make_eval_trips(net, tr.split, 60, seed=1)
     mask = tr.graph.mask
 
@@ -255,7 +257,7 @@ def test_tiny_vin_training_learns_the_move_costs(net):
     err0, spl0 = cost_error(), evaluate_trainer(tr, trips)["spl"]
     tr.train()
     err1, row = cost_error(), evaluate_trainer(tr, trips)
-    assert err1 < 0.8 * err0, (err0, err1)
+    assert err1 < (0.8 if cost_loss == 0 else 0.5) * err0, (err0, err1)
     assert row["spl"] > spl0 and row["success_rate"] >= 0.95
 
 

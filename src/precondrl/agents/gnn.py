@@ -26,7 +26,9 @@ Architecture (a recurrent, shared-weight message-passing net over the reversed s
 
 ``arch="vin"`` swaps in :class:`GoalVIN`, a value-iteration graph network (GVIN): the same inputs,
 but the propagation is a built-in max-plus Bellman backup over a learned move-cost model, so what it
-learns is the cost of a move, not the routing algorithm (see its docstring).
+learns is the cost of a move, not the routing algorithm (see its docstring). ``cost_loss`` > 0 adds a
+reward-model loss for it (``c_hat`` regressed on the sampled moves' observed rewards, as model-based
+agents learn their reward model); 0 trains it by the TD loss alone.
 
 Training (:class:`GNNHERTrainer`): DQN with double-Q targets on (node, slot, next node, goal)
 transitions, reward ``-edge_length / cost_unit``, termination on reaching the goal, a hard-synced
@@ -583,6 +585,7 @@ class GNNHERConfig:
     her_ratio: float = 0.8
     return_bound: bool = True
     sweep: bool = False
+    cost_loss: float = 0.0
     target_every: int = 50
     eps_start: float = 0.5
     eps_end: float = 0.05
@@ -746,6 +749,11 @@ class GNNHERTrainer:
         if not losses:
             return float("nan")
         loss = torch.stack(losses).mean()
+        if c.cost_loss > 0 and isinstance(self.model, GoalVIN):  # reward model: c_hat against the observed rewards
+            n = torch.as_tensor(np.concatenate(batch.node))
+            k = torch.as_tensor(np.concatenate(batch.slot))
+            c_hat = self.model.move_costs(self.graph)[n, k]
+            loss = loss + c.cost_loss * nn.functional.mse_loss(c_hat, self.graph.cost[n, k])
         self.optim.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
