@@ -30,7 +30,10 @@ for cell in "$@"; do
     done
   fi
   mkdir -p "$RES/$placement-s$seed"
-  cp "$run"/config.json "$run"/meta.json "$run"/metrics.jsonl "$run"/eval_*.json "$RES/$placement-s$seed/"
+  cp "$run"/config.json "$run"/meta.json "$run"/eval_*.json "$RES/$placement-s$seed/"
+  for m in "$run"/metrics.jsonl "$run"/agent/metrics.jsonl; do  # the taxi trainer logs under agent/
+    if [ -f "$m" ]; then cp "$m" "$RES/$placement-s$seed/"; fi
+  done
   for t in "$run"/trace_*.jsonl; do gzip -c "$t" > "$RES/$placement-s$seed/$(basename "$t").gz"; done
   echo "[$(date +%T)] $cell done"
 done

@@ -316,7 +316,8 @@ class GoalVIN(GoalValueNet):
         """``(N, D)`` learned move costs (>= 0; padded slots are masked by the caller)."""
         feat = torch.cat([graph.cost[..., None], graph.heading, graph.static[:, None, :].expand(-1, graph.n_slots, -1),
                           graph.static[graph.nbr]], dim=-1)
-        return nn.functional.softplus(self.cost_net(feat).squeeze(-1))
+        # a sharp softplus: positive costs (no negative cycles) that are linear in the MLP above ~0.1 units
+        return nn.functional.softplus(self.cost_net(feat).squeeze(-1), beta=10.0)
 
     def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
         g = graph.check_goals(goals)
