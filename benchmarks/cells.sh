@@ -34,6 +34,8 @@ for cell in "$@"; do
   for m in "$run"/metrics.jsonl "$run"/agent/metrics.jsonl; do  # the taxi trainer logs under agent/
     if [ -f "$m" ]; then cp "$m" "$RES/$placement-s$seed/"; fi
   done
-  for t in "$run"/trace_*.jsonl; do gzip -c "$t" > "$RES/$placement-s$seed/$(basename "$t").gz"; done
+  for t in "$run"/trace_*.jsonl; do
+    if [ -f "$t" ]; then gzip -c "$t" > "$RES/$placement-s$seed/$(basename "$t").gz"; fi
+  done
   echo "[$(date +%T)] $cell done"
 done
