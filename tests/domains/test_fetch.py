@@ -154,3 +154,34 @@ def test_verifier_overrides_the_gripper_and_traces():
     obs, _ = env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0, 0, 0, -1.0]))  # close far from the cube: blocked, opened instead
     assert info["precond"]["event"].kind == "blocked" and info["precond"]["executed_action"][3] == 1.0
+
+
+def test_sl_head_learns_the_grasp_and_stands_still_while_closing():
+    """SL (with g* targets): P_psi learns GRASP from the BN labels on scripted reaching, then closes
+    the gripper by itself, with no mask, and the arm stands still for the first steps of a closing."""
+    train = make_env("sl_targets", seed=0)
+    head = train.get_wrapper_attr("head")
+
+    def reach(obs):
+        return np.clip((obs["desired_goal"] - obs["achieved_goal"]) * 10, -1, 1).astype(np.float32)
+
+    for ep in range(12):
+        obs, _ = train.reset(seed=ep)
+        done = False
+        while not done:
+            obs, _, term, trunc, _ = train.step(reach(obs))
+            done = term or trunc
+    tracer = MemoryTracer()
+    env = make_env("sl_targets", sl_head=head, sl_training=False, tracer=tracer)
+    wins, still_steps = 0, 0
+    for ep in range(10):
+        obs, _ = env.reset(seed=100 + ep)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(reach(obs))
+            ex = info["precond"]["executed_action"]
+            still_steps += int(ex[3] < 0 and not np.any(ex[:3]))
+            done = term or trunc
+        wins += info["is_success"]
+    assert wins >= 7
+    assert still_steps > 0 and tracer.counts()["illegal"] <= 2

@@ -190,7 +190,7 @@ def target_within(th: FetchThresholds | None = None) -> Any:
     return within
 
 
-def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl"] = "baseline", *,
+def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl", "sl_targets"] = "baseline", *,
              tracer: Any = None,
              thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None,
              sl_head: Any = None, sl_training: bool = True, seed: int = 0, **_: Any) -> gym.Env[Any, Any]:
@@ -200,6 +200,7 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     training env's ``head``) and ``sl_training=False`` for an evaluation env.
     ``se_targets``: SE plus :class:`~precondrl.placements.targets.SubgoalTargets`: the policy's goal is
     g*'s target (the block, then the goal) and its achieved goal the gripper, as in the taxi's legs.
+    ``sl_targets``: the same targets over SL (P_psi still decides the gripper, with no mask).
     """
     import gymnasium_robotics
 
@@ -221,8 +222,11 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
                               achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
-    if placement == "sl":
-        return CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
+    if placement in ("sl", "sl_targets"):
+        learner = CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
+        if placement == "sl":
+            return learner
+        return SubgoalTargets(learner, make_targets(), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
     if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
-    raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se, se_targets or sl")
+    raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se, se_targets, sl or sl_targets")

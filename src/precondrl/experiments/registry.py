@@ -13,7 +13,7 @@ from precondrl.core.errors import UnknownEnvError
 
 __all__ = ["DOMAINS", "PLACEMENTS", "Domain", "get_domain"]
 
-PLACEMENTS = ("baseline", "sv", "sv_block", "se", "se_targets", "sl", "maskable_ppo", "greedy", "dijkstra")
+PLACEMENTS = ("baseline", "sv", "sv_block", "se", "se_targets", "sl", "sl_targets", "maskable_ppo", "greedy", "dijkstra")
 
 
 @dataclass(frozen=True)

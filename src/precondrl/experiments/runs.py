@@ -28,6 +28,7 @@ __all__ = ["EVAL_SEED", "evaluate_run", "load_agent", "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
 SV_PLACEMENTS = ("sv", "sv_block")  # verifiers on a baseline's weights (sv_block: no auto-firing)
+SL_PLACEMENTS = ("sl", "sl_targets")  # compound SL: P_psi lives in the training env and is saved beside
 
 
 def _versions() -> dict[str, str]:
@@ -87,9 +88,9 @@ def _build_sac(config: dict[str, Any]) -> Any:
     placement = _train_placement(config["placement"])
     seed = int(config["seed"])
     agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed), cfg)
-    if placement == "sl":
+    if placement in SL_PLACEMENTS:
         head = agent.venv.envs[0].get_wrapper_attr("head")
-        agent.eval_env_fns["main"] = lambda: dom.make_env("sl", sl_head=head, sl_training=False)
+        agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False)
         agent.on_save = lambda run: torch.save(head.state_dict(), run / "sl_head.pt")
     if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
         agent.eval_env_fns["sv"] = lambda: dom.make_env("sv")
@@ -374,7 +375,7 @@ def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes
     from precondrl.agents.sac_her import evaluate_success
 
     kw: dict[str, Any] = {}
-    if placement == "sl":
+    if placement in SL_PLACEMENTS:
         import torch
 
         head = agent.venv.envs[0].get_wrapper_attr("head")

@@ -19,6 +19,7 @@ METHOD_LABELS = {
     "sv_block": "SV, block only: {pi}",
     "se": "SE: {pi}",
     "se_targets": "SE + g* targets: {pi}",
+    "sl_targets": "SL + g* targets: {pi}",
     "sl": "SL: {pi}",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
     "greedy": "greedy geometric walker",

@@ -59,6 +59,7 @@ class CompoundLearner(CompoundEnforcer):
         self._y = np.zeros(memory, np.int64)
         self._n = 0
         self._rng = np.random.default_rng(seed)
+        self._still_left = 0
         self.losses: list[float] = []
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
@@ -74,10 +75,14 @@ class CompoundLearner(CompoundEnforcer):
             fire = bool(logits.argmax().item() == 1)
         if self.training:
             self._learn(ev.features, int(allowed))
-        a = np.empty(self._full_dim, dtype=np.float32)
-        a[self._keep] = motion
-        a[self.slot.index] = self.slot.fire_value if fire else self.slot.idle_value
         starts = fire and not self._firing
+        # SlotSpec.still from P_psi's own firing (no BN at inference): the arm stands still for the
+        # first `window` steps of each closing
+        self._still_left = self.slot.window if starts else (self._still_left if fire else 0)
+        a = np.empty(self._full_dim, dtype=np.float32)
+        a[self._keep] = 0.0 if self.slot.still and self._still_left > 0 else motion
+        self._still_left = max(0, self._still_left - 1)
+        a[self.slot.index] = self.slot.fire_value if fire else self.slot.idle_value
         return a, ("fired" if allowed else "illegal") if starts else None
 
     def _learn(self, x: np.ndarray, y: int) -> None:
