@@ -159,6 +159,11 @@ class GraphTensors:
         self.heading = torch.as_tensor(heading, dtype=torch.float32)
         self.span_km = span
         self.km_per_unit = self.cost_unit / 1000.0
+        src, slot = np.nonzero(valid)
+        self.move_src = torch.as_tensor(src, dtype=torch.long)  # (E,) move start node
+        self.move_slot = torch.as_tensor(slot, dtype=torch.long)  # (E,) its slot
+        # PyG edge_index of value flow: from a move's end (source j) to its start (target i)
+        self.value_edge_index = torch.stack([self.nbr[self.move_src, self.move_slot], self.move_src])
 
     def check_goals(self, goals: Any) -> torch.Tensor:
         """``goals`` as a 1-d long tensor of node indices.
@@ -282,6 +287,26 @@ class GoalGNN(GoalValueNet):
         return h
 
 
+def _max_plus_conv() -> nn.Module:
+    """A PyTorch Geometric ``MessagePassing`` layer: ``V(i) <- max_{j in out(i)} V(j) - c(i -> j)``."""
+    try:
+        from torch_geometric.nn import MessagePassing
+    except ImportError:
+        raise GNNConfigError("GoalVIN needs PyTorch Geometric: pip install 'precondrl[graph]'") from None
+
+    class MaxPlusBackup(MessagePassing):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__(aggr="max")
+
+        def forward(self, v: torch.Tensor, edge_index: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
+            return self.propagate(edge_index, v=v, cost=cost)  # type: ignore[no-any-return]
+
+        def message(self, v_j: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
+            return v_j - cost[:, None]
+
+    return MaxPlusBackup()
+
+
 class GoalVIN(GoalValueNet):
     """A value-iteration graph network (GVIN, Niu et al. 2018): learned move costs, max-plus propagation.
 
@@ -292,7 +317,8 @@ class GoalVIN(GoalValueNet):
     over the reversed street graph. Nodes within ``iterations`` moves of the goal get the value of
     their best route under ``c_hat``; only ``c_hat`` and the heuristic are learned, from the TD
     targets like :class:`GoalGNN`. The planning step is built into the architecture (as in a value
-    iteration network): what this net learns is the cost model, not the algorithm.
+    iteration network): what this net learns is the cost model, not the algorithm. The backup is a
+    PyTorch Geometric ``MessagePassing`` layer with max aggregation (goals batched as channels).
 
     Args:
         hidden: width of the cost MLP.
@@ -310,6 +336,7 @@ class GoalVIN(GoalValueNet):
         fin = 3 + 2 * GraphTensors.n_static
         self.cost_net = nn.Sequential(nn.Linear(fin, hidden), nn.ReLU(), nn.Linear(hidden, 1))
         self.heuristic = nn.Parameter(torch.zeros(2))  # softplus -> (a - 1, b) of V_0
+        self.backup = _max_plus_conv()
         self.forward_count = 0
 
     def move_costs(self, graph: GraphTensors) -> torch.Tensor:
@@ -326,11 +353,12 @@ class GoalVIN(GoalValueNet):
         is_goal = torch.zeros(b, graph.n_nodes, dtype=torch.bool)
         is_goal[torch.arange(b), g] = True
         a, bias = nn.functional.softplus(self.heuristic)
-        v = (-(1.0 + a) * graph.line_units(g) - bias).masked_fill(is_goal, 0.0)
-        step = (-self.move_costs(graph)).masked_fill(~graph.mask, float("-inf"))[None]
+        at_goal = is_goal.T
+        v = (-(1.0 + a) * graph.line_units(g) - bias).T.masked_fill(at_goal, 0.0)  # (N, B): goals as channels
+        cost = self.move_costs(graph)[graph.move_src, graph.move_slot]  # (E,)
         for _ in range(self.iterations):
-            v = (step + v[:, graph.nbr]).amax(dim=-1).masked_fill(is_goal, 0.0)
-        return v
+            v = self.backup(v, graph.value_edge_index, cost).masked_fill(at_goal, 0.0)
+        return v.T
 
     def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, N, D)`` ``Q(n, k | g) = -c_hat(n, k) + V(nbr(n, k) | g)``: the net's own cost model, so
