@@ -452,6 +452,9 @@ class HERReplay:
             self.move_next = grown
         self.move_next[np.asarray(node), np.asarray(slot)] = nxt
 
+    def _at(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.node[idx], self.slot[idx], self.nxt[idx]
+
     def moves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every distinct move stored so far: ``(node, slot, next)`` arrays."""
         n, k = np.nonzero(self.move_next >= 0)
@@ -497,15 +500,9 @@ class HERReplay:
             seg = np.arange(t, min(seg_end, t + max_segment)) % cap
             reach.append(len(seg) if self.nxt[seg[-1]] == goal else 0)
             goals.append(goal)
-            if swept is None:
-                idx = np.concatenate([seg, (lo + rng.integers(size, size=uniform_per_goal)) % cap])
-                nodes.append(self.node[idx].astype(np.int64))
-                slots.append(self.slot[idx].astype(np.int64))
-                nxts.append(self.nxt[idx].astype(np.int64))
-            else:
-                nodes.append(np.concatenate([self.node[seg], swept[0]]).astype(np.int64))
-                slots.append(np.concatenate([self.slot[seg], swept[1]]).astype(np.int64))
-                nxts.append(np.concatenate([self.nxt[seg], swept[2]]).astype(np.int64))
+            extra = swept if swept is not None else self._at((lo + rng.integers(size, size=uniform_per_goal)) % cap)
+            for out, a, b in zip((nodes, slots, nxts), self._at(seg), extra, strict=True):
+                out.append(np.concatenate([a, b]).astype(np.int64))
         return GoalBatch(np.asarray(goals, dtype=np.int64), nodes, slots, nxts, n_rel, reach)
 
     def state_dict(self) -> dict[str, Any]:

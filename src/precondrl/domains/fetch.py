@@ -208,6 +208,9 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     from precondrl.placements.compound_learner import CompoundLearner
     from precondrl.placements.targets import SubgoalTargets
 
+    def with_targets(placed: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+        return SubgoalTargets(placed, make_targets(), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
+
     gym.register_envs(gymnasium_robotics)
     kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
     env: gym.Env[Any, Any] = gym.make(ENV_ID, **kw)
@@ -218,15 +221,12 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     if placement == "se":
         return CompoundEnforcer(env, bn, slot, tracer=tracer)
     if placement == "se_targets":
-        return SubgoalTargets(CompoundEnforcer(env, bn, slot, tracer=tracer), make_targets(),
-                              achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
+        return with_targets(CompoundEnforcer(env, bn, slot, tracer=tracer))
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
     if placement in ("sl", "sl_targets"):
         learner = CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
-        if placement == "sl":
-            return learner
-        return SubgoalTargets(learner, make_targets(), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
+        return learner if placement == "sl" else with_targets(learner)
     if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
     raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se, se_targets, sl or sl_targets")

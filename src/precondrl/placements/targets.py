@@ -65,16 +65,19 @@ class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructo
         self.targets = dict(targets)
         self.achieved = achieved
         self.distance_threshold = distance_threshold
-        self.within = within
+        self.within = within if within is not None else self._closer_than(float(distance_threshold))  # type: ignore[arg-type]
 
     def _rewrite(self, obs: Any) -> Any:
         g = self.env.get_wrapper_attr("evaluation").active_subgoal_name
         return {**obs, "achieved_goal": np.asarray(self.achieved(obs), dtype=obs["achieved_goal"].dtype),
                 "desired_goal": np.asarray(self.targets[g](obs), dtype=obs["desired_goal"].dtype)}
 
+    @staticmethod
+    def _closer_than(threshold: float) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        return lambda a, d: np.linalg.norm(a - d, axis=-1) < threshold
+
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any) -> np.ndarray:
-        a, d = np.asarray(achieved_goal), np.asarray(desired_goal)
-        hit = self.within(a, d) if self.within is not None else np.linalg.norm(a - d, axis=-1) < self.distance_threshold
+        hit = self.within(np.asarray(achieved_goal), np.asarray(desired_goal))
         return np.asarray(hit).astype(np.float32) - 1.0
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
