@@ -312,3 +312,44 @@ def test_trained_policy_drives_an_se_episode(net):
     env = make_env("se", graph=net)
     res = run_episode(env, tr.policy, seed=0)
     assert res.steps >= 1
+
+
+@pytest.mark.parametrize("backup", ["pyg", "gather"])
+def test_vin_early_fixed_point_keeps_values_and_gradients_of_every_iteration(graph, backup):
+    torch.manual_seed(1)
+    full = GoalVIN(8, iterations=graph.n_nodes, backup=backup, implicit_grad=False)
+    ref = GoalVIN(8, iterations=graph.n_nodes, backup="pyg", implicit_grad=False)
+    ref.load_state_dict(full.state_dict())
+    goals = [3, 11, 20]
+    v = full.node_values(graph, goals)
+    assert 0 < full.last_iterations < graph.n_nodes  # it stopped at the fixed point
+    grads = torch.autograd.grad(v.sum(), list(full.parameters()))
+    # the same net without the early stop: one more backup changes nothing, gradients included
+    ref_v = ref.node_values(graph, goals)
+    ref_v = ref.backup(ref_v.T, graph.value_edge_index,
+                       ref.move_costs(graph)[graph.move_src, graph.move_slot]).T.masked_fill(
+        torch.nn.functional.one_hot(torch.tensor(goals), graph.n_nodes).bool(), 0.0)
+    ref_grads = torch.autograd.grad(ref_v.sum(), list(ref.parameters()))
+    torch.testing.assert_close(v, ref_v)
+    for a, b in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(GNNConfigError, match="backup"):
+        GoalVIN(8, backup="sparse")
+
+
+def test_vin_fixed_point_gradient_equals_backprop_through_the_backups(graph):
+    torch.manual_seed(2)
+    implicit = GoalVIN(8, iterations=graph.n_nodes)
+    unrolled = GoalVIN(8, iterations=graph.n_nodes, implicit_grad=False)
+    unrolled.load_state_dict(implicit.state_dict())
+    goals = [0, 5, 17, 30]
+    weights = torch.randn(len(goals), graph.n_nodes)  # an arbitrary downstream loss
+    grads = []
+    for m in (implicit, unrolled):
+        q = m.q_values(graph, goals)
+        loss = (m.node_values(graph, goals) * weights).sum() + q[q.isfinite()].sum()
+        grads.append(torch.autograd.grad(loss, list(m.cost_net.parameters())))
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    with torch.no_grad():
+        torch.testing.assert_close(implicit.node_values(graph, goals), unrolled.node_values(graph, goals))

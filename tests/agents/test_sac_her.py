@@ -6,6 +6,7 @@ import pytest
 pytest.importorskip("gymnasium_robotics")
 
 from precondrl.agents.sac_her import SACHERAgent, SACHERConfig  # noqa: E402
+from precondrl.core.errors import CheckpointError  # noqa: E402
 from precondrl.domains.fetch import make_env  # noqa: E402
 
 TINY = dict(total_steps=300, learning_starts=100, batch_size=32, net_arch=(32, 32), buffer_size=2000,
@@ -46,3 +47,23 @@ def test_replay_buffer_stores_the_executed_gripper_value(backend):
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="backend"):
         SACHERConfig(backend="tf")
+
+
+def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_path):
+    cfg = SACHERConfig(**{**TINY, "normalize_obs": True})
+    agent = SACHERAgent(lambda: make_env("baseline"), cfg)
+    agent.learn(tmp_path / "run")
+    assert agent.obs_norm is not None and agent.model.get_vec_normalize_env() is agent.obs_norm
+    buf = agent.model.replay_buffer
+    assert np.abs(buf.observations["observation"][:100]).max() > 1.0  # the buffer keeps raw observations
+    mean = agent.obs_norm.obs_rms["observation"].mean.copy()
+    assert (tmp_path / "run" / "vecnormalize.pkl").exists()
+    obs, _ = make_env("baseline").reset(seed=3)
+    before = agent.act(obs)
+    loaded = SACHERAgent(lambda: make_env("baseline"), cfg)
+    loaded.load(tmp_path / "run" / "checkpoint.zip")
+    np.testing.assert_allclose(loaded.obs_norm.obs_rms["observation"].mean, mean)
+    np.testing.assert_allclose(loaded.act(obs), before, atol=1e-6)  # same statistics, same deterministic action
+    (tmp_path / "run" / "vecnormalize.pkl").unlink()
+    with pytest.raises(CheckpointError, match="vecnormalize"):
+        SACHERAgent(lambda: make_env("baseline"), cfg).load(tmp_path / "run" / "checkpoint.zip")

@@ -307,6 +307,42 @@ def _max_plus_conv() -> nn.Module:
     return MaxPlusBackup()
 
 
+class _FixedPointRoutes(torch.autograd.Function):
+    """Identity on the converged values ``V* = B(V*, c_hat)``, with their exact gradient w.r.t. ``c_hat``.
+
+    At the fixed point every node's value is minus the summed cost of its best route, so
+    ``dV(n)/dc_hat(m, k) = -1`` when move ``(m, k)`` lies on ``n``'s route: the backward pass pushes
+    each node's incoming gradient down the shortest-route tree to the goal (one scatter-add per
+    tree level) instead of replaying every backup through autograd. Same numbers as backprop
+    through the unrolled backups (which splits a gradient among exactly tied routes; costs are
+    continuous, so ties do not occur in practice).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, c_hat: torch.Tensor, v: torch.Tensor, nbr: torch.Tensor, mask: torch.Tensor,
+                at_goal: torch.Tensor) -> torch.Tensor:
+        n = v.shape[0]
+        best = (v[nbr] - c_hat.masked_fill(~mask, float("inf"))[..., None]).argmax(dim=1)  # (N, B) route slots
+        succ = torch.gather(nbr, 1, best).masked_fill(at_goal, n)  # next node on each route; goals -> a sink row
+        ctx.save_for_backward(best, succ, at_goal)
+        ctx.n_slots = nbr.shape[1]
+        return v.clone()
+
+    @staticmethod
+    def backward(ctx: Any, grad_v: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        best, succ, at_goal = ctx.saved_tensors
+        n, b = grad_v.shape
+        flow = grad_v.clone()  # total gradient of all routes through each node
+        wave = grad_v
+        for _ in range(n):  # a route has fewer than N moves
+            wave = torch.zeros(n + 1, b, dtype=grad_v.dtype).scatter_add_(0, succ, wave)[:n]
+            if not bool(wave.any()):
+                break
+            flow += wave
+        grad_c = torch.zeros(n, ctx.n_slots, dtype=grad_v.dtype).scatter_add_(1, best, -flow.masked_fill(at_goal, 0.0))
+        return grad_c, None, None, None, None
+
+
 class GoalVIN(GoalValueNet):
     """A value-iteration graph network (GVIN, Niu et al. 2018): learned move costs, max-plus propagation.
 
@@ -314,30 +350,41 @@ class GoalVIN(GoalValueNet):
     static features; nothing goal- or route-specific) is a learned cost per move; a value map starts
     from a learned straight-line heuristic ``V_0(n | g) = -a d_line(n, g) - b`` and is propagated by
     ``iterations`` Bellman backups ``V(n) <- max_k [-c_hat(n, k) + V(nbr(n, k))]``, ``V(g | g) = 0``,
-    over the reversed street graph. Nodes within ``iterations`` moves of the goal get the value of
-    their best route under ``c_hat``; only ``c_hat`` and the heuristic are learned, from the TD
-    targets like :class:`GoalGNN`. The planning step is built into the architecture (as in a value
-    iteration network): what this net learns is the cost model, not the algorithm. The backup is a
-    PyTorch Geometric ``MessagePassing`` layer with max aggregation (goals batched as channels).
+    over the reversed street graph, stopping early at the exact fixed point. Nodes within
+    ``iterations`` moves of the goal get the value of their best route under ``c_hat``; only
+    ``c_hat`` and the heuristic are learned, from the TD targets like :class:`GoalGNN`. The planning
+    step is built into the architecture (as in a value iteration network): what this net learns is
+    the cost model, not the algorithm. The backup is a PyTorch Geometric ``MessagePassing`` layer
+    with max aggregation (goals batched as channels); at the fixed point the gradient is taken
+    directly (:class:`_FixedPointRoutes`) instead of through every backup.
 
     Args:
         hidden: width of the cost MLP.
         iterations: Bellman backups per forward (at least the longest route's moves: 57 on Astoria).
+        backup: ``"pyg"`` (the PyG layer over the edge list) or ``"gather"`` (the same backup as one
+            gather and a max over the padded ``(N, D)`` slot table: the same numbers, about 2x
+            faster through backprop on CPU for a street graph's small max degree).
+        implicit_grad: when the backups reach their fixed point, differentiate it directly
+            (:class:`_FixedPointRoutes`: the exact gradient, without backprop through every backup).
 
     Raises:
-        GNNConfigError: ``hidden`` or ``iterations`` < 1.
+        GNNConfigError: ``hidden`` or ``iterations`` < 1, or an unknown ``backup``.
     """
 
-    def __init__(self, hidden: int = 32, iterations: int = 80) -> None:
+    def __init__(self, hidden: int = 32, iterations: int = 80, *, backup: str = "pyg", implicit_grad: bool = True) -> None:
         super().__init__()
         if int(hidden) < 1 or int(iterations) < 1:
             raise GNNConfigError(f"hidden and iterations must be >= 1, got {hidden!r}, {iterations!r}")
-        self.hidden, self.iterations = int(hidden), int(iterations)
+        if backup not in ("pyg", "gather"):
+            raise GNNConfigError(f"backup must be 'pyg' or 'gather', got {backup!r}")
+        self.hidden, self.iterations, self.backup_kind = int(hidden), int(iterations), backup
+        self.implicit_grad = bool(implicit_grad)
         fin = 3 + 2 * GraphTensors.n_static
         self.cost_net = nn.Sequential(nn.Linear(fin, hidden), nn.ReLU(), nn.Linear(hidden, 1))
         self.heuristic = nn.Parameter(torch.zeros(2))  # softplus -> (a - 1, b) of V_0
         self.backup = _max_plus_conv()
         self.forward_count = 0
+        self.last_iterations = 0  # backups the last forward ran before its fixed point
 
     def move_costs(self, graph: GraphTensors) -> torch.Tensor:
         """``(N, D)`` learned move costs (>= 0; padded slots are masked by the caller)."""
@@ -354,11 +401,37 @@ class GoalVIN(GoalValueNet):
         is_goal[torch.arange(b), g] = True
         a, bias = nn.functional.softplus(self.heuristic)
         at_goal = is_goal.T
-        v = (-(1.0 + a) * graph.line_units(g) - bias).T.masked_fill(at_goal, 0.0)  # (N, B): goals as channels
-        cost = self.move_costs(graph)[graph.move_src, graph.move_slot]  # (E,)
-        for _ in range(self.iterations):
-            v = self.backup(v, graph.value_edge_index, cost).masked_fill(at_goal, 0.0)
+        v0 = (-(1.0 + a) * graph.line_units(g) - bias).T.masked_fill(at_goal, 0.0)  # (N, B): goals as channels
+        c_hat = self.move_costs(graph)
+        if self.implicit_grad and torch.is_grad_enabled():
+            with torch.no_grad():
+                v, done = self._iterate(graph, v0, c_hat, at_goal)
+            if done:
+                return _FixedPointRoutes.apply(c_hat, v, graph.nbr, graph.mask, at_goal).T  # type: ignore[no-any-return]
+        v, _ = self._iterate(graph, v0, c_hat, at_goal)  # no fixed point within `iterations`: backprop through all
         return v.T
+
+    def _iterate(self, graph: GraphTensors, v: torch.Tensor, c_hat: torch.Tensor,
+                 at_goal: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        """Up to ``iterations`` backups from ``v``; ``True`` if they reached the exact fixed point."""
+        if self.backup_kind == "pyg":
+            cost = c_hat[graph.move_src, graph.move_slot]  # (E,)
+
+            def step(v: torch.Tensor) -> torch.Tensor:
+                return self.backup(v, graph.value_edge_index, cost)  # type: ignore[no-any-return]
+        else:
+            cost_pad = c_hat.masked_fill(~graph.mask, float("inf"))[..., None]  # (N, D, 1)
+
+            def step(v: torch.Tensor) -> torch.Tensor:
+                return (v[graph.nbr] - cost_pad).amax(dim=1)
+        for i in range(self.iterations):
+            nv = step(v).masked_fill(at_goal, 0.0)
+            if torch.equal(nv, v):
+                self.last_iterations = i
+                return v, True
+            v = nv
+        self.last_iterations = self.iterations
+        return v, False
 
     def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, N, D)`` ``Q(n, k | g) = -c_hat(n, k) + V(nbr(n, k) | g)``: the net's own cost model, so
@@ -597,6 +670,7 @@ class GNNHERConfig:
     hidden: int = 32
     arch: str = "mpnn"
     iterations: int = 24
+    vin_backup: str = "pyg"  # GoalVIN's backup: "pyg" (MessagePassing) or "gather" (same numbers, faster)
     grad_iterations: int = 0
     cost_unit: float = 100.0
     lr: float = 1e-3
@@ -637,6 +711,8 @@ class GNNHERConfig:
             raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
         if self.arch not in ("mpnn", "vin"):
             raise GNNConfigError(f"arch must be 'mpnn' (GoalGNN) or 'vin' (GoalVIN), got {self.arch!r}")
+        if self.vin_backup not in ("pyg", "gather"):
+            raise GNNConfigError(f"vin_backup must be 'pyg' or 'gather', got {self.vin_backup!r}")
         ints = ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every")
         for name in ints:
             v = getattr(self, name)
@@ -727,7 +803,7 @@ class GNNHERTrainer:
     def _make_model(self) -> GoalValueNet:
         c = self.config
         if c.arch == "vin":
-            return GoalVIN(c.hidden, c.iterations)
+            return GoalVIN(c.hidden, c.iterations, backup=c.vin_backup)
         return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 
     # ------------------------------------------------------------------ envs
@@ -836,11 +912,12 @@ class GNNHERTrainer:
         losses: list[float] = []
         while self.env_steps < total:
             eps = self.epsilon()
+            raw = [ob["obs"] if isinstance(ob, dict) else ob for ob in obs]
+            goals = [int(o[1]) if nav_only else int(target_node(o)) for o in raw]
+            self.policy.precompute(goals)  # one batched forward for this round's new goals
             for i, env in enumerate(envs):
-                ob = obs[i]
-                o = ob["obs"] if isinstance(ob, dict) else ob
-                here = int(o[0])
-                goal = int(o[1]) if nav_only else int(target_node(o))
+                ob, goal = obs[i], goals[i]
+                here = int(raw[i][0])
                 tab = self.policy.table(goal)[here]
                 deg = int(self.network.degree[here])
                 slot = int(self.rng.integers(deg)) if self.rng.random() < eps else int(np.argmax(tab))

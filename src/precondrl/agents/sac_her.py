@@ -12,6 +12,10 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
 * ``backend="sbx"`` runs the same algorithm from sbx-rl (SB3's API on JAX; same HER buffer, same
   hook): its jitted update runs ``gradient_steps`` steps in one call, which is where the speed comes
   from (``train_freq = gradient_steps = 16`` keeps one gradient step per env step).
+* ``normalize_obs=True`` wraps the vector env in SB3's ``VecNormalize`` (observation and goals,
+  running mean/std, clipped at 5, the HER baselines' normaliser): the buffer keeps raw
+  observations, HER relabels them and normalises each sampled batch; evaluation normalises with the
+  frozen statistics, which are checkpointed beside the model (``vecnormalize.pkl``).
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -59,6 +63,7 @@ class SACHERConfig:
     checkpoint_every: int = 20_000
     seed: int = 0
     backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
+    normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
@@ -102,8 +107,11 @@ def sac_class(backend: str, threads: int = 1) -> type:
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
-                     deterministic: bool = True) -> dict[str, Any]:
-    """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts."""
+                     deterministic: bool = True, obs_norm: Any = None) -> dict[str, Any]:
+    """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts.
+
+    ``obs_norm``: the training ``VecNormalize`` (if any); its frozen statistics normalise what the model sees.
+    """
     env = make_env()
     successes: list[float] = []
     counts: dict[str, int] = {}
@@ -111,7 +119,8 @@ def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], epis
         obs, _ = env.reset(seed=seed + k)
         done = False
         while not done:
-            action, _ = model.predict(obs, deterministic=deterministic)
+            seen = obs if obs_norm is None else obs_norm.normalize_obs(obs)
+            action, _ = model.predict(seen, deterministic=deterministic)
             obs, _, term, trunc, info = env.step(action)
             done = term or trunc
         successes.append(float(info.get("is_success", 0.0)))
@@ -146,7 +155,8 @@ class _EvalCallback(BaseCallback):
             sps = (n - self.step0) / max(t - self.t0, 1e-9)
             row: dict[str, Any] = {"global_step": n, "sps": round(sps, 1)}
             for name, fn in self.agent.eval_env_fns.items():  # same fresh seeds for every placement
-                ev = evaluate_success(self.model, fn, cfg.eval_episodes, seed=2_000_000 + n)
+                ev = evaluate_success(self.model, fn, cfg.eval_episodes, seed=2_000_000 + n,
+                                      obs_norm=self.agent.obs_norm)
                 key = "success_eval" if name == "main" else f"success_eval_{name}"
                 row[key] = ev["success_rate"]
                 row["trace_counts" if name == "main" else f"trace_counts_{name}"] = ev["trace_counts"]
@@ -171,13 +181,18 @@ class SACHERAgent:
 
     def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: SACHERConfig,
                  eval_env_fns: dict[str, Callable[[], gym.Env[Any, Any]]] | None = None) -> None:
-        from stable_baselines3.common.vec_env import DummyVecEnv
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
         self.cfg = config
         self.make_env = make_env
         self.eval_env_fns = {"main": make_env, **(eval_env_fns or {})}
-        self.venv = DummyVecEnv([make_env for _ in range(config.n_envs)])
-        self.venv.seed(config.seed * 10_000)
+        self.envs = DummyVecEnv([make_env for _ in range(config.n_envs)])
+        self.envs.seed(config.seed * 10_000)
+        self.obs_norm: VecNormalize | None = None
+        self.venv: VecEnv = self.envs
+        if config.normalize_obs:
+            self.obs_norm = VecNormalize(self.envs, norm_obs=True, norm_reward=False, clip_obs=5.0, gamma=config.gamma)
+            self.venv = self.obs_norm
         self.run: Path | None = None
         self.model: Any = None
         self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
@@ -204,6 +219,8 @@ class SACHERAgent:
         assert self.run is not None
         self.model.save(self.run / "checkpoint.zip")
         self.model.save_replay_buffer(self.run / "replay_buffer.pkl")
+        if self.obs_norm is not None:
+            self.obs_norm.save(str(self.run / "vecnormalize.pkl"))
         if self.on_save is not None:
             self.on_save(self.run)
 
@@ -211,10 +228,20 @@ class SACHERAgent:
         path = Path(path)
         if not path.exists():
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
+        if self.obs_norm is not None:
+            self._load_obs_norm(path.parent / "vecnormalize.pkl")
         try:
             self.model = sac_class(self.cfg.backend, self.cfg.torch_threads).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
+
+    def _load_obs_norm(self, path: Path) -> None:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        if not path.exists():
+            raise CheckpointError(f"{str(path)!r} is missing: a normalize_obs=True checkpoint needs its statistics")
+        self.obs_norm = VecNormalize.load(str(path), self.envs)
+        self.venv = self.obs_norm
 
     def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
@@ -242,6 +269,8 @@ class SACHERAgent:
         return rows
 
     def act(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+        if self.obs_norm is not None:
+            obs = self.obs_norm.normalize_obs(obs)
         action, _ = self.model.predict(obs, deterministic=deterministic)
         return np.asarray(action)
 

@@ -89,7 +89,7 @@ def _build_sac(config: dict[str, Any]) -> Any:
     seed = int(config["seed"])
     agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed), cfg)
     if placement in SL_PLACEMENTS:
-        head = agent.venv.envs[0].get_wrapper_attr("head")
+        head = agent.envs.envs[0].get_wrapper_attr("head")
         agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False)
         agent.on_save = lambda run: torch.save(head.state_dict(), run / "sl_head.pt")
     if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
@@ -378,11 +378,12 @@ def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes
     if placement in SL_PLACEMENTS:
         import torch
 
-        head = agent.venv.envs[0].get_wrapper_attr("head")
+        head = agent.envs.envs[0].get_wrapper_attr("head")
         head.load_state_dict(torch.load(run / "sl_head.pt"))
         kw = {"sl_head": head, "sl_training": False}
     # SAC is evaluated with its deterministic (mean) action, as is standard for Fetch
-    res = evaluate_success(agent.model, lambda: dom.make_env(placement, tracer=tracer, **kw), episodes, seed)
+    res = evaluate_success(agent.model, lambda: dom.make_env(placement, tracer=tracer, **kw), episodes, seed,
+                           obs_norm=agent.obs_norm)
     res["norm_return"] = None  # Fetch reports success itself
     return res
 
