@@ -421,9 +421,10 @@ class GoalVIN(GoalValueNet):
                 return self.backup(v, graph.value_edge_index, cost)  # type: ignore[no-any-return]
         else:
             cost_pad = c_hat.masked_fill(~graph.mask, float("inf"))[..., None]  # (N, D, 1)
+            flat, shape = graph.nbr.reshape(-1), (graph.n_nodes, graph.n_slots, -1)
 
             def step(v: torch.Tensor) -> torch.Tensor:
-                return (v[graph.nbr] - cost_pad).amax(dim=1)
+                return (v.index_select(0, flat).view(shape) - cost_pad).amax(dim=1)
         for i in range(self.iterations):
             nv = step(v).masked_fill(at_goal, 0.0)
             if torch.equal(nv, v):

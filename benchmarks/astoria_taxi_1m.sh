@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# One 1M-step Astoria taxi cell (the issue's wall-clock target: SV/SE at 1M steps in <= 30 min on
+# 2 cores), same training flags as astoria_taxi.sh. Usage: bash benchmarks/astoria_taxi_1m.sh se 0
+# Results: benchmarks/results/astoria-taxi-1m/PLACEMENT-sSEED (the trainer's wall_s is in agent/metrics.jsonl).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+placement=$1 seed=$2
+run=runs/astoria-taxi-1m/$placement-s$seed
+res=benchmarks/results/astoria-taxi-1m/$placement-s$seed
+# shellcheck disable=SC2086
+if [ -f "$run/config.json" ]; then
+  $PY -m precondrl.cli train astoria-taxi --placement "$placement" --seed "$seed" --steps 1000000 --out "$run" --resume --no-progress
+else
+  $PY -m precondrl.cli train astoria-taxi --placement "$placement" --seed "$seed" --steps 1000000 --out "$run" --no-progress \
+    --set arch=vin vin_backup=gather iterations=80 train_every=16 target_every=10 goals_per_batch=8 sweep=true lr=0.003 cost_loss=100
+fi
+$PY -m precondrl.cli eval "$run"
+mkdir -p "$res"
+cp "$run"/config.json "$run"/meta.json "$run"/eval_*.json "$run"/agent/metrics.jsonl "$res/"
