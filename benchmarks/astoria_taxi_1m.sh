@@ -8,12 +8,13 @@ PY=${PY:-.venv/bin/python}
 placement=$1 seed=$2
 run=runs/astoria-taxi-1m/$placement-s$seed
 res=benchmarks/results/astoria-taxi-1m/$placement-s$seed
-# shellcheck disable=SC2086
+# shellcheck source=benchmarks/astoria_taxi.sh
+source benchmarks/astoria_taxi.sh  # TAXI_ARGS
 if [ -f "$run/config.json" ]; then
   $PY -m precondrl.cli train astoria-taxi --placement "$placement" --seed "$seed" --steps 1000000 --out "$run" --resume --no-progress
 else
-  $PY -m precondrl.cli train astoria-taxi --placement "$placement" --seed "$seed" --steps 1000000 --out "$run" --no-progress \
-    --set arch=vin vin_backup=gather iterations=80 train_every=16 target_every=10 goals_per_batch=8 sweep=true lr=0.003 cost_loss=100
+  # shellcheck disable=SC2086
+  $PY -m precondrl.cli train astoria-taxi --placement "$placement" --seed "$seed" --steps 1000000 --out "$run" --no-progress $TAXI_ARGS
 fi
 $PY -m precondrl.cli eval "$run"
 mkdir -p "$res"

@@ -20,6 +20,7 @@ from precondrl.agents.gnn import (  # noqa: E402
     GraphTensors,
     HERReplay,
     QTablePolicy,
+    vin_values,
 )
 from precondrl.domains.astoria import load_network, make_env, make_eval_trips, run_episode  # noqa: E402
 from precondrl.domains.astoria.experiment import evaluate_policy, evaluate_trainer  # noqa: E402
@@ -353,3 +354,20 @@ def test_vin_fixed_point_gradient_equals_backprop_through_the_backups(graph):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
     with torch.no_grad():
         torch.testing.assert_close(implicit.node_values(graph, goals), unrolled.node_values(graph, goals))
+
+
+def test_vin_values_of_two_nets_in_one_loop_match_each_net_alone(graph):
+    torch.manual_seed(3)
+    online, target = GoalVIN(8, iterations=graph.n_nodes), GoalVIN(8, iterations=graph.n_nodes)
+    target.requires_grad_(False)
+    goals = [2, 7, 40]
+    v, v_t = vin_values(graph, goals, [online, target])
+    alone = online.node_values(graph, goals)
+    torch.testing.assert_close(v, alone)
+    with torch.no_grad():
+        torch.testing.assert_close(v_t, target.node_values(graph, goals))
+    assert v.requires_grad and not v_t.requires_grad
+    g_joint = torch.autograd.grad(v.sum(), list(online.cost_net.parameters()))
+    g_alone = torch.autograd.grad(alone.sum(), list(online.cost_net.parameters()))
+    for a, b in zip(g_joint, g_alone, strict=True):
+        torch.testing.assert_close(a, b)

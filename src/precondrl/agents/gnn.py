@@ -85,6 +85,7 @@ __all__ = [
     "GoalBatch",
     "GoalGNN",
     "GoalVIN",
+    "vin_values",
     "GoalValueNet",
     "GraphTensors",
     "HERReplay",
@@ -302,7 +303,7 @@ def _max_plus_conv() -> nn.Module:
             return self.propagate(edge_index, v=v, cost=cost)  # type: ignore[no-any-return]
 
         def message(self, v_j: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
-            return v_j - cost[:, None]
+            return v_j - (cost[:, None] if cost.dim() == 1 else cost)
 
     return MaxPlusBackup()
 
@@ -393,34 +394,28 @@ class GoalVIN(GoalValueNet):
         # a sharp softplus: positive costs (no negative cycles) that are linear in the MLP above ~0.1 units
         return nn.functional.softplus(self.cost_net(feat).squeeze(-1), beta=10.0)
 
-    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
-        g = graph.check_goals(goals)
-        b = g.numel()
-        self.forward_count += b
-        is_goal = torch.zeros(b, graph.n_nodes, dtype=torch.bool)
-        is_goal[torch.arange(b), g] = True
+    def node_values(self, graph: GraphTensors, goals: Any, *, c_hat: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N)`` values; ``c_hat`` reuses this net's :meth:`move_costs` if already computed."""
+        return vin_values(graph, goals, [self], None if c_hat is None else [c_hat])[0]
+
+    def initial_values(self, graph: GraphTensors, goals: torch.Tensor, at_goal: torch.Tensor) -> torch.Tensor:
+        """``(N, B)`` the straight-line heuristic ``V_0`` the backups start from (0 at each goal)."""
         a, bias = nn.functional.softplus(self.heuristic)
-        at_goal = is_goal.T
-        v0 = (-(1.0 + a) * graph.line_units(g) - bias).T.masked_fill(at_goal, 0.0)  # (N, B): goals as channels
-        c_hat = self.move_costs(graph)
-        if self.implicit_grad and torch.is_grad_enabled():
-            with torch.no_grad():
-                v, done = self._iterate(graph, v0, c_hat, at_goal)
-            if done:
-                return _FixedPointRoutes.apply(c_hat, v, graph.nbr, graph.mask, at_goal).T  # type: ignore[no-any-return]
-        v, _ = self._iterate(graph, v0, c_hat, at_goal)  # no fixed point within `iterations`: backprop through all
-        return v.T
+        return (-(1.0 + a) * graph.line_units(goals) - bias).T.masked_fill(at_goal, 0.0)
 
     def _iterate(self, graph: GraphTensors, v: torch.Tensor, c_hat: torch.Tensor,
                  at_goal: torch.Tensor) -> tuple[torch.Tensor, bool]:
-        """Up to ``iterations`` backups from ``v``; ``True`` if they reached the exact fixed point."""
+        """Up to ``iterations`` backups from ``v`` (N, C) under costs ``c_hat`` ((N, D), or (N, D, C) per
+        channel); ``True`` if they reached the exact fixed point."""
         if self.backup_kind == "pyg":
-            cost = c_hat[graph.move_src, graph.move_slot]  # (E,)
+            cost = c_hat[graph.move_src, graph.move_slot]  # (E,) or (E, C): one cost per channel
 
             def step(v: torch.Tensor) -> torch.Tensor:
                 return self.backup(v, graph.value_edge_index, cost)  # type: ignore[no-any-return]
         else:
-            cost_pad = c_hat.masked_fill(~graph.mask, float("inf"))[..., None]  # (N, D, 1)
+            pad = ~graph.mask if c_hat.dim() == 2 else ~graph.mask[..., None]
+            cost_pad = c_hat.masked_fill(pad, float("inf"))
+            cost_pad = cost_pad[..., None] if c_hat.dim() == 2 else cost_pad  # (N, D, 1) or (N, D, C)
             flat, shape = graph.nbr.reshape(-1), (graph.n_nodes, graph.n_slots, -1)
 
             def step(v: torch.Tensor) -> torch.Tensor:
@@ -434,13 +429,51 @@ class GoalVIN(GoalValueNet):
         self.last_iterations = self.iterations
         return v, False
 
-    def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
+    def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None, *,
+                 c_hat: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, N, D)`` ``Q(n, k | g) = -c_hat(n, k) + V(nbr(n, k) | g)``: the net's own cost model, so
         acting greedily follows the route its value map was planned on (the TD target still uses the
         real reward)."""
-        v = self.node_values(graph, goals) if values is None else values
-        q = -self.move_costs(graph)[None] + v[:, graph.nbr]
+        c = self.move_costs(graph) if c_hat is None else c_hat
+        v = self.node_values(graph, goals, c_hat=c) if values is None else values
+        q = -c[None] + v[:, graph.nbr]
         return q.masked_fill(~graph.mask[None], float("-inf"))
+
+
+def vin_values(graph: GraphTensors, goals: Any, nets: Sequence[GoalVIN],
+               c_hats: Sequence[torch.Tensor] | None = None) -> list[torch.Tensor]:
+    """``(B, N)`` values of each :class:`GoalVIN` for the same goals, planned in one batched loop.
+
+    The nets' channels run side by side (e.g. the online and the target net of a TD update: one
+    loop instead of two); each keeps its own exact values and, where its costs carry gradients,
+    its exact fixed-point gradient. ``c_hats``: each net's :meth:`GoalVIN.move_costs`, if computed.
+    """
+    g = graph.check_goals(goals)
+    b = g.numel()
+    at_goal = torch.zeros(b, graph.n_nodes, dtype=torch.bool)
+    at_goal[torch.arange(b), g] = True
+    at_goal = at_goal.T  # (N, B): goals as channels
+    costs = [n.move_costs(graph) for n in nets] if c_hats is None else list(c_hats)
+    v0 = [n.initial_values(graph, g, at_goal) for n in nets]
+    lead = nets[0]
+    for n in nets:
+        n.forward_count += b
+    with torch.no_grad():
+        if len(nets) == 1:
+            v_all, done = lead._iterate(graph, v0[0], costs[0], at_goal)
+        else:
+            stacked = torch.cat([c[..., None].expand(-1, -1, b) for c in costs], dim=-1)  # (N, D, K B)
+            v_all, done = lead._iterate(graph, torch.cat(v0, dim=1), stacked, at_goal.repeat(1, len(nets)))
+    out = []
+    for i, (net, c) in enumerate(zip(nets, costs, strict=True)):
+        v = v_all[:, i * b:(i + 1) * b]
+        if torch.is_grad_enabled() and (c.requires_grad or v0[i].requires_grad):
+            if done and net.implicit_grad:
+                v = _FixedPointRoutes.apply(c, v, graph.nbr, graph.mask, at_goal)
+            else:  # no fixed point within `iterations` (or asked for): backprop through every backup
+                v, _ = net._iterate(graph, v0[i], c, at_goal)
+        out.append(v.T)
+    return out
 
 
 
@@ -772,6 +805,7 @@ class GNNHERTrainer:
         torch.manual_seed(c.seed)
         self.model, self.target = self._make_model(), self._make_model()
         self.target.load_state_dict(self.model.state_dict())
+        self.target.requires_grad_(False)
         self.optim = torch.optim.Adam(self.model.parameters(), lr=c.lr)
         self.replay = HERReplay(c.buffer_size, net.n_nodes, net.max_degree, goal_pool=pool)
         self.bn = make_bn(net)
@@ -827,10 +861,17 @@ class GNNHERTrainer:
         batch = self.replay.sample(self.rng, c.goals_per_batch, her_ratio=c.her_ratio, uniform_per_goal=c.uniform_per_goal,
                                    sweep=c.sweep)
         goals = torch.as_tensor(batch.goals)
-        v = self.model.node_values(self.graph, goals)
-        q = self.model.q_values(self.graph, goals, values=v)
+        c_hat: torch.Tensor | None = None
+        if isinstance(self.model, GoalVIN) and isinstance(self.target, GoalVIN):  # one planning loop for both nets
+            c_hat, c_t = self.model.move_costs(self.graph), self.target.move_costs(self.graph)
+            v, v_t = vin_values(self.graph, goals, [self.model, self.target], [c_hat, c_t])
+            q = self.model.q_values(self.graph, goals, values=v, c_hat=c_hat)
+            q_t = self.target.q_values(self.graph, goals, values=v_t, c_hat=c_t).detach()
+        else:
+            q = self.model.q_values(self.graph, goals)
+            with torch.no_grad():
+                q_t = self.target.q_values(self.graph, goals)
         with torch.no_grad():
-            q_t = self.target.q_values(self.graph, goals)
             a_star = q.detach().argmax(dim=-1)  # double DQN: online argmax, target value
             v_next = q_t.gather(-1, a_star[..., None]).squeeze(-1)  # (B, N)
         losses = []
@@ -855,8 +896,8 @@ class GNNHERTrainer:
         if c.cost_loss > 0 and isinstance(self.model, GoalVIN):  # reward model: c_hat against the observed rewards
             n = torch.as_tensor(np.concatenate(batch.node))
             k = torch.as_tensor(np.concatenate(batch.slot))
-            c_hat = self.model.move_costs(self.graph)[n, k]
-            loss = loss + c.cost_loss * nn.functional.mse_loss(c_hat, self.graph.cost[n, k])
+            moved = (self.model.move_costs(self.graph) if c_hat is None else c_hat)[n, k]
+            loss = loss + c.cost_loss * nn.functional.mse_loss(moved, self.graph.cost[n, k])
         self.optim.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip)
