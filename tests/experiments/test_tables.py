@@ -31,6 +31,8 @@ def test_curves_speedup_and_fetch_table(tmp_path, capsys):
     sp = speedups(curves)
     assert sp["baseline"]["steps_to_80pct"] == 40_000 and sp["se"]["steps_to_80pct"] == 20_000
     assert sp["se"]["speedup"] == 2.0 and sp["sv"]["speedup"] == 1.0
+    assert sp["se"]["steps_to_level"] == 20_000 and sp["se"]["speedup_level"] == 2.0  # baseline at 80 % by 40k
+    assert not sp["se"]["speedup_level_bound"]
     assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
     assert rows["se"]["speedup"] == 2.0 and rows["se"]["steps_to_80pct"] == 20_000 and rows["se"]["n_seeds"] == 2
@@ -41,3 +43,16 @@ def test_curves_speedup_and_fetch_table(tmp_path, capsys):
 def test_plot_without_results_is_an_error(tmp_path, capsys):
     assert main(["plot", ENV, "--results", str(tmp_path)]) == 2
     assert "no learning curves" in capsys.readouterr().err
+
+
+def test_a_baseline_that_never_learns_gives_a_speedup_lower_bound(tmp_path, capsys):
+    _run(tmp_path, "baseline-s0", "baseline", 0, [0.04, 0.03, 0.05, 0.04, 0.04], success=0.04)
+    _run(tmp_path, "se-s0", "se", 0, [0.1, 0.5, 0.85, 0.9, 1.0])
+    sp = speedups(collect_curves(ENV, tmp_path))
+    # 80 % of a 4 % baseline is reached at the first evaluation by everyone: the 4.1 ratio says nothing
+    assert sp["se"]["speedup"] == 1.0
+    # at 80 % absolute success: the baseline never gets there in its 50k, SE by 30k -> at least 50/30
+    assert sp["se"]["steps_to_level"] == 30_000 and sp["se"]["speedup_level_bound"]
+    assert abs(sp["se"]["speedup_level"] - 50 / 30) < 1e-9 and sp["baseline"]["speedup_level"] is None
+    assert main(["table", ENV, "--results", str(tmp_path)]) == 0
+    assert ">=1.67" in capsys.readouterr().out

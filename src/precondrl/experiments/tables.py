@@ -71,7 +71,8 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
         })
         if speed:
-            rows[-1].update({k: speed.get(method, {}).get(k) for k in ("steps_to_80pct", "speedup")})
+            rows[-1].update({k: speed.get(method, {}).get(k) for k in (
+                "steps_to_80pct", "speedup", "steps_to_level", "speedup_level", "speedup_level_bound")})
         for k in ROUTE_KEYS:  # taxi routing: route quality beside success
             if all(k in r for r in res):
                 rows[-1][k] = float(np.nanmean([np.nan if r[k] is None else r[k] for r in res]))
@@ -105,24 +106,35 @@ def collect_curves(env_id: str, results_dir: str | Path = "benchmarks/results") 
     return out
 
 
-def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8) -> dict[str, dict[str, float | None]]:
+def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
+             level: float = 0.8) -> dict[str, dict[str, Any]]:
     """Section 4.1: env steps until a method first reaches ``fraction`` x the baseline's final success.
 
     ``speedup`` = baseline's steps / method's steps (None when either never reaches the threshold).
+    When the baseline itself barely learns that threshold is meaningless (every row passes it at
+    once), so the same is also measured at an absolute success ``level``: ``steps_to_level`` and
+    ``speedup_level``; a baseline that never reaches ``level`` gives the lower bound
+    ``baseline's last evaluated step / method's steps`` (``speedup_level_bound`` is then True).
     """
     base = curves.get("baseline")
-    if not base or not base["mean"] or base["mean"][-1] <= 0:
+    if not base or not base["mean"]:
         return {}
     threshold = fraction * base["mean"][-1]
 
-    def first(c: dict[str, Any]) -> float | None:
-        return next((float(s) for s, m in zip(c["steps"], c["mean"], strict=True) if m >= threshold), None)
+    def first(c: dict[str, Any], at: float) -> float | None:
+        return next((float(s) for s, m in zip(c["steps"], c["mean"], strict=True) if m >= at), None)
 
-    b = first(base)
-    out: dict[str, dict[str, float | None]] = {}
+    b = first(base, threshold) if threshold > 0 else None
+    b_level = first(base, level)
+    budget = float(base["steps"][-1])
+    out: dict[str, dict[str, Any]] = {}
     for method, c in curves.items():
-        s = first(c)
-        out[method] = {"steps_to_80pct": s, "speedup": (b / s) if (b and s) else None, "threshold": threshold}
+        s = first(c, threshold) if threshold > 0 else None
+        s_level = first(c, level)
+        out[method] = {"steps_to_80pct": s, "speedup": (b / s) if (b and s) else None, "threshold": threshold,
+                       "steps_to_level": s_level, "level": level,
+                       "speedup_level": ((b_level or budget) / s_level) if s_level else None,
+                       "speedup_level_bound": b_level is None and s_level is not None}
     return out
 
 
@@ -173,7 +185,7 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     route = any("spl" in r for r in rows)
     head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'Norm.ret':>8} {'seeds':>5}"
     if extra:
-        head += f" {'to 80%':>7} {'speedup':>7}"
+        head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
     if route:
         head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
     head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
@@ -194,12 +206,14 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         if extra:
             to80 = r.get("steps_to_80pct")
             line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
+            lvl, sp = r.get("steps_to_level"), _num(r.get("speedup_level"), ".2f")
+            line += f" {(_steps(lvl) if lvl else '-'):>8} {('>=' if r.get('speedup_level_bound') else '') + sp:>7}"
         if route:
             line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
                      f" {_num(r.get('spl'), '.3f'):>5}")
         lines.append(line + paper_cols(r["method"]))
     for m in paper:
         if m not in seen:
-            pad = (16 if extra else 0) + (28 if route else 0)
+            pad = (33 if extra else 0) + (28 if route else 0)
             lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * pad + paper_cols(m))
     return "\n".join(lines)
