@@ -62,6 +62,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             raise ActionSpaceMismatchError(f"{type(self).__name__}: Discrete spaces with start != 0 are not supported ({space})")
         self.bn = bn
         self.tracer = tracer
+        self._rule_text = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True)}  # for traces
         self._tracker = bn.new_tracker()
         self._ev: Evaluation | None = None
         self._step = 0
@@ -149,9 +150,8 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         counts[d.kind] += 1  # type: ignore[index]
         if d.blocked and d.kind != "blocked":
             counts["blocked"] += 1
-        bn = self.bn
         concerned = set(d.structural) | set(d.blocked)
-        rules = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True) if sa.name in concerned}
+        rules = {name: text for name, text in self._rule_text.items() if name in concerned}
         event = TraceEvent(
             step=self._step,
             episode=self._episode,
