@@ -104,6 +104,8 @@ def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
     run = tmp_path / "results" / "astoria-taxi" / "se-s0"
     assert main(["train", "astoria-taxi", "--placement", "se", "--steps", "1500", "--out", str(run), "--no-progress",
                  "--set", 'graph="astoria-zone7"', "learning_starts=500", "log_every=500"]) == 0
+    session = json.loads((run / "meta.json").read_text())["sessions"][0]
+    assert session["env_steps"] >= 1500 and session["env_steps"] < 1500 + 16  # the trained steps, counted once
     assert main(["eval", str(run), "--episodes", "20"]) == 0
     assert {p.name for p in run.glob("eval_*.json")} == {"eval_se.json", "eval_greedy.json", "eval_dijkstra.json"}
     capsys.readouterr()

@@ -187,22 +187,20 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
         trainer = _gnn_trainer(run, config)
         step0 = trainer.env_steps
         trainer.train()
-        rows = [{"global_step": step0}, {"global_step": trainer.env_steps}] if trainer.env_steps > step0 else []
-        return _finish(run, meta, session, env_id, rows, t0)
+        return _finish(run, meta, session, env_id, trainer.env_steps - step0, t0)
     agent = _build_agent(config)
     if config["placement"] == "maskable_ppo":
         rows = agent.learn(int(config["steps"]), run, resume=resume, progress=progress)
     else:
         rows = agent.learn(run, resume=resume, progress=progress)
-    return _finish(run, meta, session, env_id, rows, t0)
+    trained = (rows[-1]["global_step"] - (rows[0]["global_step"] - _rows_step(rows))) if rows else 0
+    return _finish(run, meta, session, env_id, trained, t0)
 
 
-def _finish(run: Path, meta: dict[str, Any], session: dict[str, Any], env_id: str, rows: list[dict[str, Any]],
-            t0: float) -> Path:
-    """Record wall time, env steps, training steps/s beside the raw env's, and mark the run finished."""
+def _finish(run: Path, meta: dict[str, Any], session: dict[str, Any], env_id: str, trained: int, t0: float) -> Path:
+    """Record wall time, ``trained`` env steps, training steps/s beside the raw env's, and mark the run finished."""
     wall = time.perf_counter() - t0
     session["raw_env_steps_per_s_after"] = raw_env_rate(env_id)
-    trained = (rows[-1]["global_step"] - (rows[0]["global_step"] - _rows_step(rows))) if rows else 0
     session.update(wall_s=round(wall, 1), env_steps=trained, train_steps_per_s=round(trained / max(wall, 1e-9), 1))
     raw = 0.5 * (session["raw_env_steps_per_s_before"] + session["raw_env_steps_per_s_after"])
     session["train_to_raw_ratio"] = round(session["train_steps_per_s"] / raw, 3)
