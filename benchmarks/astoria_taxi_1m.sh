@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One 1M-step Astoria taxi cell (the issue's wall-clock target: SV/SE at 1M steps in <= 30 min on
 # 2 cores), same training flags as astoria_taxi.sh. Usage: bash benchmarks/astoria_taxi_1m.sh se 0
-# Results: benchmarks/results/1m/astoria-taxi/PLACEMENT-sSEED (precondrl table astoria-taxi --results benchmarks/results/1m) (the trainer's wall_s is in agent/metrics.jsonl).
+# Results: benchmarks/results/1m/astoria-taxi/PLACEMENT-sSEED, read by
+#   precondrl table astoria-taxi --results benchmarks/results/1m
+# (the trainer's own wall_s is in each cell's metrics.jsonl).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
