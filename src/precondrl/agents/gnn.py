@@ -85,11 +85,11 @@ __all__ = [
     "GoalBatch",
     "GoalGNN",
     "GoalVIN",
-    "vin_values",
     "GoalValueNet",
     "GraphTensors",
     "HERReplay",
     "QTablePolicy",
+    "vin_values",
 ]
 
 CHECKPOINT = "checkpoint.pt"
@@ -363,8 +363,8 @@ class GoalVIN(GoalValueNet):
         hidden: width of the cost MLP.
         iterations: Bellman backups per forward (at least the longest route's moves: 57 on Astoria).
         backup: ``"pyg"`` (the PyG layer over the edge list) or ``"gather"`` (the same backup as one
-            gather and a max over the padded ``(N, D)`` slot table: the same numbers, about 2x
-            faster through backprop on CPU for a street graph's small max degree).
+            gather and a max over the padded slot-major ``(D, N, C)`` table: the same numbers, 3-4x
+            faster per backup on CPU for a street graph's small max degree).
         implicit_grad: when the backups reach their fixed point, differentiate it directly
             (:class:`_FixedPointRoutes`: the exact gradient, without backprop through every backup).
 
