@@ -328,7 +328,7 @@ def test_vin_early_fixed_point_keeps_values_and_gradients_of_every_iteration(gra
     # the same net without the early stop: one more backup changes nothing, gradients included
     ref_v = ref.node_values(graph, goals)
     ref_v = ref.backup(ref_v.T, graph.value_edge_index,
-                       ref.move_costs(graph)[graph.move_src, graph.move_slot]).T.masked_fill(
+                       ref.move_costs(graph)[graph.move_src, graph.move_slot][:, None]).T.masked_fill(
         torch.nn.functional.one_hot(torch.tensor(goals), graph.n_nodes).bool(), 0.0)
     ref_grads = torch.autograd.grad(ref_v.sum(), list(ref.parameters()))
     torch.testing.assert_close(v, ref_v)

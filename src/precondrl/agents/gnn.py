@@ -288,8 +288,14 @@ class GoalGNN(GoalValueNet):
         return h
 
 
+VIN_BACKUPS = ("pyg", "gather")  # GoalVIN's max-plus backup implementations (same numbers)
+
+
 def _max_plus_conv() -> nn.Module:
-    """A PyTorch Geometric ``MessagePassing`` layer: ``V(i) <- max_{j in out(i)} V(j) - c(i -> j)``."""
+    """A PyTorch Geometric ``MessagePassing`` layer: ``V(i) <- max_{j in out(i)} V(j) - c(i -> j)``.
+
+    ``forward(v, edge_index, cost)``: values ``(N, C)``, value-flow edges, costs ``(E, C)`` (one per channel).
+    """
     try:
         from torch_geometric.nn import MessagePassing
     except ImportError:
@@ -303,7 +309,7 @@ def _max_plus_conv() -> nn.Module:
             return self.propagate(edge_index, v=v, cost=cost)  # type: ignore[no-any-return]
 
         def message(self, v_j: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
-            return v_j - (cost[:, None] if cost.dim() == 1 else cost)
+            return v_j - cost
 
     return MaxPlusBackup()
 
@@ -376,8 +382,8 @@ class GoalVIN(GoalValueNet):
         super().__init__()
         if int(hidden) < 1 or int(iterations) < 1:
             raise GNNConfigError(f"hidden and iterations must be >= 1, got {hidden!r}, {iterations!r}")
-        if backup not in ("pyg", "gather"):
-            raise GNNConfigError(f"backup must be 'pyg' or 'gather', got {backup!r}")
+        if backup not in VIN_BACKUPS:
+            raise GNNConfigError(f"backup must be one of {VIN_BACKUPS}, got {backup!r}")
         self.hidden, self.iterations, self.backup_kind = int(hidden), int(iterations), backup
         self.implicit_grad = bool(implicit_grad)
         fin = 3 + 2 * GraphTensors.n_static
@@ -405,18 +411,16 @@ class GoalVIN(GoalValueNet):
 
     def _iterate(self, graph: GraphTensors, v: torch.Tensor, c_hat: torch.Tensor,
                  at_goal: torch.Tensor) -> tuple[torch.Tensor, bool]:
-        """Up to ``iterations`` backups from ``v`` (N, C) under costs ``c_hat`` ((N, D), or (N, D, C) per
-        channel); ``True`` if they reached the exact fixed point."""
+        """Up to ``iterations`` backups from ``v`` (N, C) under per-channel costs ``c_hat`` (N, D, C);
+        ``True`` if they reached the exact fixed point."""
         if self.backup_kind == "pyg":
-            cost = c_hat[graph.move_src, graph.move_slot]  # (E,) or (E, C): one cost per channel
+            cost = c_hat[graph.move_src, graph.move_slot]  # (E, C)
 
             def step(v: torch.Tensor) -> torch.Tensor:
                 return self.backup(v, graph.value_edge_index, cost)  # type: ignore[no-any-return]
         else:
             # slot-major (D, N, C): the max runs over D contiguous slabs, about 3x faster than over dim 1
-            pad = ~graph.mask if c_hat.dim() == 2 else ~graph.mask[..., None]
-            cost_pad = c_hat.masked_fill(pad, float("inf"))
-            cost_pad = (cost_pad[..., None] if c_hat.dim() == 2 else cost_pad).transpose(0, 1).contiguous()
+            cost_pad = c_hat.masked_fill(~graph.mask[..., None], float("inf")).transpose(0, 1).contiguous()
             flat, shape = graph.nbr.T.reshape(-1), (graph.n_slots, graph.n_nodes, -1)
 
             def step(v: torch.Tensor) -> torch.Tensor:
@@ -456,15 +460,15 @@ def vin_values(graph: GraphTensors, goals: Any, nets: Sequence[GoalVIN],
     at_goal = at_goal.T  # (N, B): goals as channels
     costs = [n.move_costs(graph) for n in nets] if c_hats is None else list(c_hats)
     v0 = [n.initial_values(graph, g, at_goal) for n in nets]
-    lead = nets[0]
     for n in nets:
         n.forward_count += b
+
+    def per_channel(c: torch.Tensor) -> torch.Tensor:
+        return c[..., None].expand(-1, -1, b)  # (N, D) -> (N, D, B)
+
     with torch.no_grad():
-        if len(nets) == 1:
-            v_all, done = lead._iterate(graph, v0[0], costs[0], at_goal)
-        else:
-            stacked = torch.cat([c[..., None].expand(-1, -1, b) for c in costs], dim=-1)  # (N, D, K B)
-            v_all, done = lead._iterate(graph, torch.cat(v0, dim=1), stacked, at_goal.repeat(1, len(nets)))
+        stacked = torch.cat([per_channel(c) for c in costs], dim=-1)  # (N, D, K B)
+        v_all, done = nets[0]._iterate(graph, torch.cat(v0, dim=1), stacked, at_goal.repeat(1, len(nets)))
     out = []
     for i, (net, c) in enumerate(zip(nets, costs, strict=True)):
         v = v_all[:, i * b:(i + 1) * b]
@@ -472,7 +476,7 @@ def vin_values(graph: GraphTensors, goals: Any, nets: Sequence[GoalVIN],
             if done and net.implicit_grad:
                 v = _FixedPointRoutes.apply(c, v, graph.nbr, graph.mask, at_goal)
             else:  # no fixed point within `iterations` (or asked for): backprop through every backup
-                v, _ = net._iterate(graph, v0[i], c, at_goal)
+                v, _ = net._iterate(graph, v0[i], per_channel(c), at_goal)
         out.append(v.T)
     return out
 
@@ -661,7 +665,7 @@ class QTablePolicy:
 
     def precompute(self, goals: Sequence[int]) -> None:
         """Compute the tables of many goals in batches."""
-        todo = sorted({int(g) for g in goals} - set(self._tables))
+        todo = sorted({int(g) for g in goals if int(g) not in self._tables})
         with torch.no_grad():
             for i in range(0, len(todo), self.batch):
                 chunk = todo[i : i + self.batch]
@@ -746,8 +750,8 @@ class GNNHERConfig:
             raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
         if self.arch not in ("mpnn", "vin"):
             raise GNNConfigError(f"arch must be 'mpnn' (GoalGNN) or 'vin' (GoalVIN), got {self.arch!r}")
-        if self.vin_backup not in ("pyg", "gather"):
-            raise GNNConfigError(f"vin_backup must be 'pyg' or 'gather', got {self.vin_backup!r}")
+        if self.vin_backup not in VIN_BACKUPS:
+            raise GNNConfigError(f"vin_backup must be one of {VIN_BACKUPS}, got {self.vin_backup!r}")
         ints = ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every")
         for name in ints:
             v = getattr(self, name)

@@ -181,7 +181,7 @@ class SACHERAgent:
 
     def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: SACHERConfig,
                  eval_env_fns: dict[str, Callable[[], gym.Env[Any, Any]]] | None = None) -> None:
-        from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
         self.cfg = config
         self.make_env = make_env
@@ -189,13 +189,16 @@ class SACHERAgent:
         self.envs = DummyVecEnv([make_env for _ in range(config.n_envs)])
         self.envs.seed(config.seed * 10_000)
         self.obs_norm: VecNormalize | None = None
-        self.venv: VecEnv = self.envs
         if config.normalize_obs:
             self.obs_norm = VecNormalize(self.envs, norm_obs=True, norm_reward=False, clip_obs=5.0, gamma=config.gamma)
-            self.venv = self.obs_norm
         self.run: Path | None = None
         self.model: Any = None
         self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
+
+    @property
+    def venv(self) -> Any:
+        """The vector env the model trains on: the normaliser when ``normalize_obs``, else the plain envs."""
+        return self.envs if self.obs_norm is None else self.obs_norm
 
     def _new_model(self) -> Any:
         import torch
@@ -241,7 +244,6 @@ class SACHERAgent:
         if not path.exists():
             raise CheckpointError(f"{str(path)!r} is missing: a normalize_obs=True checkpoint needs its statistics")
         self.obs_norm = VecNormalize.load(str(path), self.envs)
-        self.venv = self.obs_norm
 
     def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
