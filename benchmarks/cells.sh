@@ -2,17 +2,18 @@
 # Train + evaluate benchmark cells; the exact commands behind benchmarks/results/ENV.
 # Resumable: a finished cell is skipped, an interrupted one resumes from its checkpoint.
 # Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
-# Run dirs (with checkpoints) live in runs/ENV; result files are copied to benchmarks/results/ENV.
+# Run dirs (with checkpoints) live in $RUNS/ENV (default runs); result files are copied to
+# $RESULTS/ENV (default benchmarks/results).
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS; $SV_VARIANTS (default "sv")
 # lists the verifier variants evaluated on each baseline run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 ENV=$1; shift
-RES=benchmarks/results/$ENV
+RES=${RESULTS:-benchmarks/results}/$ENV
 for cell in "$@"; do
   IFS=: read -r placement seed steps <<<"$cell"
-  run=runs/$ENV/$placement-s$seed
+  run=${RUNS:-runs}/$ENV/$placement-s$seed
   if [ -f "$run/meta.json" ] && grep -q '"finished": true' "$run/meta.json"; then
     echo "[$(date +%T)] $cell already trained"
   elif [ -f "$run/config.json" ]; then

@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     t.add_argument("--max-steps", type=int, default=None, help="env horizon (default: the paper's t_max)")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="agent hyper-parameter overrides")
+    t.add_argument("--env-set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="domain options, e.g. Fetch thresholds (--env-set hover=0.04)")
     t.add_argument("--no-progress", action="store_true")
 
     e = sub.add_parser("eval", help="success and normalised return of a run on fresh seeds")
@@ -100,7 +102,7 @@ def _cmd_train(a: argparse.Namespace) -> None:
     from precondrl.experiments.runs import train
 
     run = train(a.env, a.placement, a.steps, a.seed, a.out, resume=a.resume, progress=not a.no_progress,
-                max_steps=a.max_steps, agent_overrides=_overrides(a.set))
+                max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set))
     print(f"run written to {run}")
 
 

@@ -102,3 +102,23 @@ def test_checkpoint_resume_and_errors(tmp_path):
 def test_needs_flat_box_observations():
     with pytest.raises(ValueError, match="FlatObservation"):
         PPORND(lambda: PreconditionFeatures(Enforcer(KeyDoorLine(), key_door_bn())), PPORNDConfig(**TINY))
+
+
+def test_async_rollouts_learn_and_are_reproducible():
+    cfg = dict(total_steps=12_800, seed=0, async_rollout=True, **TINY)
+    rows = PPORND(se_env, PPORNDConfig(**cfg)).learn()
+    assert rows[-1]["success_recent"] >= 0.9, rows[-1]
+    assert rows[-1]["per_episode_illegal"] == 0
+    again = PPORND(se_env, PPORNDConfig(**{**cfg, "total_steps": 2048})).learn()
+    keys = ("global_step", "episodes", "success_recent", "pg_loss", "v_loss")
+    assert [[r[k] for k in keys] for r in again] == [[r[k] for k in keys] for r in rows[:len(again)]]
+
+
+class _Explodes(gym.Wrapper):
+    def step(self, action):
+        raise ValueError("env exploded")
+
+
+def test_async_worker_errors_reach_the_learner():
+    with pytest.raises(RuntimeError, match="env exploded"):
+        PPORND(lambda: _Explodes(se_env()), PPORNDConfig(total_steps=1024, async_rollout=True, **TINY)).learn()

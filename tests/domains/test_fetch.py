@@ -84,9 +84,10 @@ def test_scripted_controller_with_se_gripper_picks_and_places():
     assert ungrounded == 0 and tracer.counts()["illegal"] == 0 and tracer.counts()["autofired"] >= episodes
 
 
-def test_se_targets_turn_pick_and_place_into_reaching():
+@pytest.mark.parametrize("hover", [0.0, 0.04])
+def test_se_targets_turn_pick_and_place_into_reaching(hover):
     """With g*'s target as the goal, a controller that only moves the gripper to it solves the task."""
-    env = make_env("se_targets")
+    env = make_env("se_targets", thresholds=FetchThresholds(hover=hover))
     wins, episodes = 0, 20
     for ep in range(episodes):
         obs, _ = env.reset(seed=ep)
@@ -115,6 +116,24 @@ def test_subgoal_targets_validate_their_inputs():
         SubgoalTargets(inner, targets, lambda o: o, 0.0)
     with pytest.raises(ValueError, match="exactly one"):
         SubgoalTargets(inner, targets, lambda o: o)
+
+
+def test_hover_target_approaches_the_cube_from_above():
+    from precondrl.domains.fetch import make_targets
+
+    reach = make_targets(FetchThresholds(hover=0.04, align=0.02))["reached"]
+    block = (1.3, 0.75, 0.425)
+    far = _obs(grip=(1.33, 0.75, 0.425), block=block)  # beside the cube, 3 cm off in x
+    above = _obs(grip=(1.31, 0.75, 0.47), block=block)  # 1 cm off in xy: come down
+    assert reach(far) == pytest.approx([1.3, 0.75, 0.465])
+    assert reach(above) == pytest.approx(block)
+    batch = {k: np.stack([far[k], above[k]]) for k in far}
+    assert reach(batch) == pytest.approx(np.array([[1.3, 0.75, 0.465], block]))
+    assert make_targets()["reached"](far) == pytest.approx(block)  # hover=0: the cube itself
+    with pytest.raises(ValueError, match="hover"):
+        FetchThresholds(hover=-0.01)
+    with pytest.raises(ValueError, match="align"):
+        FetchThresholds(hover=0.04, align=0.01)
 
 
 def test_reaching_the_block_target_is_exactly_a_legal_grasp_zone():

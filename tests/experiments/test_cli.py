@@ -74,6 +74,19 @@ def test_bad_set_override(capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
 
 
+def test_env_options_are_validated_and_recorded(tmp_path, capsys):
+    assert main(["train", ENV, "--env-set", "hover=0.04", "--out", str(tmp_path / "a"), "--no-progress"]) == 2
+    assert "takes no env options" in capsys.readouterr().err
+    pytest.importorskip("gymnasium_robotics")
+    assert main(["train", "fetch-pick-place", "--env-set", "hoover=0.04", "--out", str(tmp_path / "b"),
+                 "--no-progress"]) == 2
+    assert "FetchThresholds fields" in capsys.readouterr().err
+    from precondrl.experiments.registry import get_domain
+
+    kw = get_domain("fetch-pick-place").env_kwargs({"hover": 0.04})
+    assert kw["thresholds"].hover == 0.04
+
+
 def test_run_episodes_runs_exactly_n_seeded_episodes():
     rng = np.random.default_rng(0)
     res = run_episodes(lambda: KeyDoorLine(max_steps=10), lambda o, m: rng.integers(2, size=len(o)), 7, 0,

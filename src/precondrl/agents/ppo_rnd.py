@@ -15,6 +15,9 @@ Placements plug in without changing the loop:
     from the joint distribution of :mod:`precondrl.placements.learner`;
   * masks: with ``masked=True`` the env's ``action_masks()`` masks the logits; masks are stored in
     the rollout and re-applied in the update so the PPO ratio is computed on the same support.
+
+Throughput on 2 cores: ``async_rollout=True`` collects rollout k+1 in a worker process while the
+learner updates on rollout k (see :class:`_AsyncRollouts`).
 """
 
 from __future__ import annotations
@@ -81,6 +84,10 @@ class PPORNDConfig:
     sl_shared: bool = False
     """P_psi also reads the shared trunk (L = L_pi + lambda L_P through the trunk)"""
     torch_threads: int = 1
+    async_rollout: bool = False
+    """collect the next rollout in a worker process while this one updates (uses a second core): the
+    rollout is then one update stale, which PPO's ratio against the stored behaviour log-probs
+    absorbs; same seed, same trajectory"""
     checkpoint_every: int = 25
     """updates between checkpoints"""
     seed: int = 0
@@ -291,120 +298,83 @@ class PPORND:
         n, T = cfg.n_envs, cfg.n_steps
         batch = n * T
         n_updates = max(1, cfg.total_steps // batch)
-        envs = [self.make_env() for _ in range(n)]
         env_seed = cfg.seed * 10_000 + self.update_idx * n  # fresh seeds after a resume
-        obs = np.stack([e.reset(seed=env_seed + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
         rng = np.random.default_rng(cfg.seed + self.update_idx)
+        source: _SyncRollouts | _AsyncRollouts  # started first: the worker forks before any writer thread
+        if cfg.async_rollout:
+            source = _AsyncRollouts(self, env_seed, np.random.default_rng([cfg.seed, self.update_idx, 1]))
+        else:
+            source = _SyncRollouts(_Collector(self, self.net, env_seed, rng))
         writer = _tb_writer(run) if run else None
         metrics_fh = (run / "metrics.jsonl").open("a") if run else None
         episodes = _EpisodeLog()
         rows: list[dict[str, Any]] = []
-
-        obs_b = np.zeros((T, n, self.obs_dim), np.float32)
-        next_obs_b = np.zeros_like(obs_b)
-        act_b = np.zeros((T, n), np.int64)
-        logp_b = np.zeros((T, n), np.float32)
-        rew_b = np.zeros((T, n), np.float32)
-        done_b = np.zeros((T, n), np.float32)
-        vext_b = np.zeros((T, n), np.float32)
-        vint_b = np.zeros((T, n), np.float32)
-        mask_b = np.ones((T, n, self.n_policy), bool)
-        label_b = np.zeros((T, n), np.int64)
         bar = _progress(n_updates * batch, self.global_step) if progress else None
-        if self.sl is not None:
-            struct_ids = np.array([sa.action for sa in self.sl.bn.structural])
-            nav_ids = np.asarray(self.sl.bn.navigation)
         t0, step0 = time.perf_counter(), self.global_step
 
-        while self.update_idx < n_updates:
-            if cfg.anneal_lr:
-                for g in self.opt.param_groups:
-                    g["lr"] = cfg.lr * (1.0 - self.update_idx / n_updates)
-            # -------------------------------------------------------------- rollout
-            t_roll = time.perf_counter()
-            for t in range(T):
-                obs_b[t] = obs
-                if cfg.masked:
-                    mask_b[t] = np.stack([e.get_wrapper_attr("action_masks")() for e in envs])
-                if self.sl is not None:
-                    label_b[t] = [self.sl.labeler(e.get_wrapper_attr("evaluation")) for e in envs]
-                with torch.no_grad():
-                    logits, ve, vi, p_logits = self.net(torch.from_numpy(obs))
-                    if cfg.masked:
-                        logits = masked_logits(logits, torch.from_numpy(mask_b[t]))
-                    dist = torch.distributions.Categorical(logits=logits, validate_args=False)
-                    a = dist.sample()
-                    logp_b[t] = dist.log_prob(a).numpy()
-                act_b[t], vext_b[t], vint_b[t] = a.numpy(), ve.numpy(), vi.numpy()
-                executed = act_b[t]
-                if self.sl is not None:  # P_psi picks a structural action or "none" (then the nav action runs)
-                    p = torch.softmax(p_logits, -1).numpy()  # type: ignore[union-attr]
-                    s = (p.cumsum(-1) > rng.random((n, 1))).argmax(-1)
-                    executed = np.where(s > 0, struct_ids[np.maximum(s - 1, 0)], nav_ids[act_b[t]])
-                for i, e in enumerate(envs):
-                    o, r, term, trunc, info = e.step(int(executed[i]))
-                    rew_b[t, i] = r
-                    next_obs_b[t, i] = o
-                    if term or trunc:
-                        episodes.add(r, info)
-                        o, _ = e.reset()
-                        done_b[t, i] = 1.0
-                    else:
-                        done_b[t, i] = 0.0
-                    obs[i] = o
-            self.global_step += batch
-            # -------------------------------------------------------------- advantages
-            with torch.no_grad():
-                _, ve_last, vi_last, _ = self.net(torch.from_numpy(obs))
-            flat_next = next_obs_b.reshape(batch, -1)
-            if cfg.rnd:
-                self.obs_rms.update(flat_next)
-                int_r, rnd_in, rnd_tgt = self._intrinsic(flat_next)
-                int_r = int_r.reshape(T, n)
-                disc, self._rff = _discounted_forward(int_r, cfg.int_gamma, self._rff)
-                self.ret_rms.update(disc.reshape(-1))
-                int_r = int_r / np.sqrt(self.ret_rms.var + 1e-8)
-            else:
-                int_r, rnd_in, rnd_tgt = np.zeros_like(rew_b), None, None
-            adv_e = _gae(rew_b, vext_b, ve_last.numpy(), done_b, cfg.gamma, cfg.gae_lambda)
-            adv_i = _gae(int_r, vint_b, vi_last.numpy(), np.zeros_like(done_b), cfg.int_gamma, cfg.gae_lambda)
-            ret_e, ret_i = adv_e + vext_b, adv_i + vint_b
-            adv = cfg.ext_coef * adv_e + (cfg.int_coef * adv_i if cfg.rnd else 0.0)
-            # -------------------------------------------------------------- update
-            t_upd = time.perf_counter()
-            stats = self._update(obs_b.reshape(batch, -1), act_b.reshape(-1), logp_b.reshape(-1), adv.reshape(-1),
-                                 ret_e.reshape(-1), ret_i.reshape(-1), mask_b.reshape(batch, -1),
-                                 label_b.reshape(-1), rnd_in, rnd_tgt, rng)
-            self.update_idx += 1
-            # -------------------------------------------------------------- logging
-            now = time.perf_counter()
-            sps = (self.global_step - step0) / max(now - t0, 1e-9)
-            row = {"update": self.update_idx, "global_step": self.global_step, "sps": round(sps, 1),
-                   "rollout_s": round(t_upd - t_roll, 3), "update_s": round(now - t_upd, 3),
-                   "intrinsic_reward": float(int_r.mean()), **episodes.summary(), **stats}
-            rows.append(row)
+        try:
+            while self.update_idx < n_updates:
+                if cfg.anneal_lr:
+                    for g in self.opt.param_groups:
+                        g["lr"] = cfg.lr * (1.0 - self.update_idx / n_updates)
+                # ---------------------------------------------------------- rollout
+                t_roll = time.perf_counter()
+                buf, finished = source.next(more=self.update_idx + 1 < n_updates)
+                for r, counts in finished:
+                    episodes.add(r, counts)
+                obs_b, next_obs_b, rew_b, done_b = buf.obs, buf.next_obs, buf.rew, buf.done
+                act_b, logp_b, vext_b, vint_b, mask_b, label_b = buf.act, buf.logp, buf.vext, buf.vint, buf.mask, buf.label
+                self.global_step += batch
+                # -------------------------------------------------------------- advantages
+                flat_next = next_obs_b.reshape(batch, -1)
+                if cfg.rnd:
+                    self.obs_rms.update(flat_next)
+                    int_r, rnd_in, rnd_tgt = self._intrinsic(flat_next)
+                    int_r = int_r.reshape(T, n)
+                    disc, self._rff = _discounted_forward(int_r, cfg.int_gamma, self._rff)
+                    self.ret_rms.update(disc.reshape(-1))
+                    int_r = int_r / np.sqrt(self.ret_rms.var + 1e-8)
+                else:
+                    int_r, rnd_in, rnd_tgt = np.zeros_like(rew_b), None, None
+                adv_e = _gae(rew_b, vext_b, buf.last_vext, done_b, cfg.gamma, cfg.gae_lambda)
+                adv_i = _gae(int_r, vint_b, buf.last_vint, np.zeros_like(done_b), cfg.int_gamma, cfg.gae_lambda)
+                ret_e, ret_i = adv_e + vext_b, adv_i + vint_b
+                adv = cfg.ext_coef * adv_e + (cfg.int_coef * adv_i if cfg.rnd else 0.0)
+                # -------------------------------------------------------------- update
+                t_upd = time.perf_counter()
+                stats = self._update(obs_b.reshape(batch, -1), act_b.reshape(-1), logp_b.reshape(-1), adv.reshape(-1),
+                                     ret_e.reshape(-1), ret_i.reshape(-1), mask_b.reshape(batch, -1),
+                                     label_b.reshape(-1), rnd_in, rnd_tgt, rng)
+                self.update_idx += 1
+                # -------------------------------------------------------------- logging
+                now = time.perf_counter()
+                sps = (self.global_step - step0) / max(now - t0, 1e-9)
+                row = {"update": self.update_idx, "global_step": self.global_step, "sps": round(sps, 1),
+                       "rollout_s": round(t_upd - t_roll, 3), "update_s": round(now - t_upd, 3),
+                       "intrinsic_reward": float(int_r.mean()), **episodes.summary(), **stats}
+                rows.append(row)
+                if metrics_fh:
+                    metrics_fh.write(json.dumps(row) + "\n")
+                    metrics_fh.flush()
+                if writer:
+                    for k, v in row.items():
+                        if isinstance(v, int | float) and v == v:
+                            writer.add_scalar(k, v, self.global_step)
+                if bar is not None:
+                    bar.update(batch)
+                    bar.set_postfix(sps=f"{sps:.0f}", success=f"{row['success_recent']:.2f}")
+                if callback:
+                    callback(row)
+                if ckpt and (self.update_idx % cfg.checkpoint_every == 0 or self.update_idx == n_updates):
+                    self.save(ckpt)
+        finally:
+            source.close()
             if metrics_fh:
-                metrics_fh.write(json.dumps(row) + "\n")
-                metrics_fh.flush()
+                metrics_fh.close()
             if writer:
-                for k, v in row.items():
-                    if isinstance(v, int | float) and v == v:
-                        writer.add_scalar(k, v, self.global_step)
+                writer.close()
             if bar is not None:
-                bar.update(batch)
-                bar.set_postfix(sps=f"{sps:.0f}", success=f"{row['success_recent']:.2f}")
-            if callback:
-                callback(row)
-            if ckpt and (self.update_idx % cfg.checkpoint_every == 0 or self.update_idx == n_updates):
-                self.save(ckpt)
-        for e in envs:
-            e.close()
-        if metrics_fh:
-            metrics_fh.close()
-        if writer:
-            writer.close()
-        if bar is not None:
-            bar.close()
+                bar.close()
         return rows
 
     def _update(self, obs: np.ndarray, act: np.ndarray, logp: np.ndarray, adv: np.ndarray, ret_e: np.ndarray,
@@ -457,6 +427,179 @@ class PPORND:
         return {k: float(np.mean(v)) for k, v in agg.items() if v}
 
 
+
+# ---------------------------------------------------------------------- rollouts
+@dataclass
+class _Rollout:
+    """One rollout's arrays, time-major ``(T, n, ...)``; ``last_v*``: the behaviour net's values after it."""
+
+    obs: np.ndarray
+    next_obs: np.ndarray
+    act: np.ndarray
+    logp: np.ndarray
+    rew: np.ndarray
+    done: np.ndarray
+    vext: np.ndarray
+    vint: np.ndarray
+    mask: np.ndarray
+    label: np.ndarray
+    last_vext: np.ndarray
+    last_vint: np.ndarray
+
+    @classmethod
+    def zeros(cls, T: int, n: int, obs_dim: int, n_policy: int, shared: bool = False) -> _Rollout:
+        def z(shape: tuple[int, ...], dtype: torch.dtype) -> np.ndarray:
+            t = torch.zeros(shape, dtype=dtype)
+            return (t.share_memory_() if shared else t).numpy()  # shared: a worker process writes it in place
+
+        f, i = torch.float32, torch.int64
+        out = cls(z((T, n, obs_dim), f), z((T, n, obs_dim), f), z((T, n), i), z((T, n), f), z((T, n), f),
+                  z((T, n), f), z((T, n), f), z((T, n), f), z((T, n, n_policy), torch.bool), z((T, n), i),
+                  z((n,), f), z((n,), f))
+        out.mask[:] = True
+        return out
+
+
+class _Collector:
+    """Steps ``n_envs`` envs for one rollout with ``net`` (the behaviour policy) into a :class:`_Rollout`."""
+
+    def __init__(self, agent: PPORND, net: ActorCritic, env_seed: int, rng: np.random.Generator) -> None:
+        self.cfg, self.sl, self.net, self.rng = agent.cfg, agent.sl, net, rng
+        self.envs = [agent.make_env() for _ in range(agent.cfg.n_envs)]
+        self.obs = np.stack([e.reset(seed=env_seed + i)[0] for i, e in enumerate(self.envs)]).astype(np.float32)
+        if self.sl is not None:
+            self.struct_ids = np.array([sa.action for sa in self.sl.bn.structural])
+            self.nav_ids = np.asarray(self.sl.bn.navigation)
+
+    @torch.no_grad()
+    def collect(self, buf: _Rollout) -> list[tuple[float, dict[str, int]]]:
+        """Fill ``buf``; returns (final reward, trace counts) of each episode that ended in it."""
+        cfg, envs, obs, n = self.cfg, self.envs, self.obs, self.cfg.n_envs
+        finished: list[tuple[float, dict[str, int]]] = []
+        for t in range(cfg.n_steps):
+            buf.obs[t] = obs
+            if cfg.masked:
+                buf.mask[t] = np.stack([e.get_wrapper_attr("action_masks")() for e in envs])
+            if self.sl is not None:
+                buf.label[t] = [self.sl.labeler(e.get_wrapper_attr("evaluation")) for e in envs]
+            logits, ve, vi, p_logits = self.net(torch.from_numpy(obs))
+            if cfg.masked:
+                logits = masked_logits(logits, torch.from_numpy(buf.mask[t]))
+            dist = torch.distributions.Categorical(logits=logits, validate_args=False)
+            a = dist.sample()
+            buf.logp[t] = dist.log_prob(a).numpy()
+            buf.act[t], buf.vext[t], buf.vint[t] = a.numpy(), ve.numpy(), vi.numpy()
+            executed = buf.act[t]
+            if self.sl is not None:  # P_psi picks a structural action or "none" (then the nav action runs)
+                p = torch.softmax(p_logits, -1).numpy()  # type: ignore[union-attr]
+                s = (p.cumsum(-1) > self.rng.random((n, 1))).argmax(-1)
+                executed = np.where(s > 0, self.struct_ids[np.maximum(s - 1, 0)], self.nav_ids[buf.act[t]])
+            for i, e in enumerate(envs):
+                o, r, term, trunc, info = e.step(int(executed[i]))
+                buf.rew[t, i] = r
+                buf.next_obs[t, i] = o
+                buf.done[t, i] = float(term or trunc)
+                if term or trunc:
+                    finished.append((float(r), dict(info.get("precond", {}).get("episode", {}))))
+                    o, _ = e.reset()
+                obs[i] = o
+        _, ve_last, vi_last, _ = self.net(torch.from_numpy(obs))
+        buf.last_vext[:], buf.last_vint[:] = ve_last.numpy(), vi_last.numpy()
+        return finished
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
+
+
+class _SyncRollouts:
+    """The plain PPO schedule: each rollout is collected with the current net, then the update runs."""
+
+    def __init__(self, collector: _Collector) -> None:
+        self.collector = collector
+        cfg = collector.cfg
+        self.buf = _Rollout.zeros(cfg.n_steps, cfg.n_envs, collector.obs.shape[1], collector.net.pi.out_features)
+
+    def next(self, more: bool) -> tuple[_Rollout, list[tuple[float, dict[str, int]]]]:
+        return self.buf, self.collector.collect(self.buf)
+
+    def close(self) -> None:
+        self.collector.close()
+
+
+class _AsyncRollouts:
+    """Rollout k+1 is collected in a worker process (own envs, a shared-memory copy of the net) while
+    the learner updates on rollout k: two rollout buffers alternate, the worker acts with the
+    parameters published before its rollout started (one update behind the learner)."""
+
+    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator) -> None:
+        import copy
+        import multiprocessing as mp
+
+        self.agent = agent
+        cfg = agent.cfg
+        self.shared_net = copy.deepcopy(agent.net).share_memory()
+        self.bufs = [_Rollout.zeros(cfg.n_steps, cfg.n_envs, agent.obs_dim, agent.n_policy, shared=True)
+                     for _ in range(2)]
+        ctx = mp.get_context("fork")  # the env factory is a closure: inherit it, never pickle it
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_rollout_worker, args=(agent, self.shared_net, self.bufs, env_seed, rng, child),
+                                daemon=True)
+        self.proc.start()
+        child.close()
+        self.slot = 0
+        self.conn.send(("collect", self.slot))
+
+    def _publish(self) -> None:
+        with torch.no_grad():
+            for dst, src in zip(self.shared_net.parameters(), self.agent.net.parameters(), strict=True):
+                dst.copy_(src)
+
+    def next(self, more: bool) -> tuple[_Rollout, list[tuple[float, dict[str, int]]]]:
+        msg = self.conn.recv()
+        if msg[0] == "error":
+            raise RuntimeError(f"the rollout worker failed:\n{msg[1]}")
+        slot, finished = msg[1], msg[2]
+        if more:  # start the next rollout before this one's update: that is the overlap
+            self._publish()
+            self.slot = 1 - slot
+            self.conn.send(("collect", self.slot))
+        return self.bufs[slot], finished
+
+    def close(self) -> None:
+        if self.proc.is_alive():
+            try:
+                self.conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+            self.proc.join(timeout=10)
+            if self.proc.is_alive():
+                self.proc.terminate()
+        self.conn.close()
+
+
+def _rollout_worker(agent: PPORND, net: ActorCritic, bufs: list[_Rollout], env_seed: int,
+                    rng: np.random.Generator, conn: Any) -> None:
+    import traceback
+
+    torch.set_num_threads(1)
+    collector = None
+    try:
+        collector = _Collector(agent, net, env_seed, rng)
+        while True:
+            cmd, slot = conn.recv()
+            if cmd == "close":
+                break
+            conn.send(("done", slot, collector.collect(bufs[slot])))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception:  # noqa: BLE001  (report to the learner, which raises)
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        if collector is not None:
+            collector.close()
+
+
 def _truncate_metrics(path: Path, global_step: int) -> None:
     """Drop metric rows logged after the checkpoint a run resumes from (they will be trained again)."""
     if not path.exists():
@@ -498,9 +641,8 @@ class _EpisodeLog:
         self.n = 0
         self.recent: deque[tuple[float, float, dict[str, int]]] = deque(maxlen=100)
 
-    def add(self, final_reward: float, info: dict[str, Any]) -> None:
+    def add(self, final_reward: float, counts: dict[str, int]) -> None:
         self.n += 1
-        counts = info.get("precond", {}).get("episode", {})
         self.recent.append((float(final_reward > 0), float(final_reward), counts))
 
     def summary(self) -> dict[str, Any]:

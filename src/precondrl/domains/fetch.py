@@ -42,6 +42,9 @@ Subgoals (ordered): ``reached`` = gripper_at_block | holding; ``grasped`` = reac
 
 Rule (eq. 1): ``grasp`` = ``fingers_open & ~holding & reached``.
 
+Targets (``se_targets``, ``sl_targets``): the reach leg aims at the cube, or with ``hover > 0`` first
+``hover`` above it until the gripper is within ``align`` of it in xy; then the goal.
+
 Slot gate (see :mod:`precondrl.placements.compound`): close when GRASP is legal, keep closed while
 ``holding``, and for up to ``window`` steps after a firing while ``reached`` (the fingers need a
 few steps to close); open otherwise.
@@ -84,6 +87,18 @@ class FetchThresholds:
     tau_goal: float = 0.05
     window: int = 6
     still: bool = True  # SE: the arm stands still while the fingers close (SlotSpec.still)
+    hover: float = 0.0  # targets: the reach leg aims this high above the cube until aligned over it (0: off)
+    align: float = 0.02  # targets: xy distance to the cube under which the reach leg aims at the cube itself
+
+    def __post_init__(self) -> None:
+        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover") and not v > 0}
+        if bad or self.hover < 0 or self.window < 0:
+            raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window >= 0), got "
+                             f"{bad or {'hover': self.hover, 'window': self.window}}")
+        if self.hover > 0 and self.align < self.tau_reach:
+            # else the hover point's own zone (tau_reach wide) would pay the leg reward without a switch
+            raise ValueError(f"FetchThresholds: align ({self.align}) must be >= tau_reach ({self.tau_reach}) "
+                             "when hover > 0, so that reaching the hover point always hands over to the cube")
 
 
 def _o(obs: Any) -> np.ndarray:
@@ -164,16 +179,30 @@ class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
         return obs, info
 
 
-def make_targets() -> dict[str | None, Any]:
-    """g*'s target for the gripper: the block until it is held, then the goal (see :func:`target_within`)."""
+def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
+    """g*'s target for the gripper: the block until it is held, then the goal (see :func:`target_within`).
+
+    With ``th.hover > 0`` the reach leg is a pre-grasp approach: while the gripper is more than
+    ``th.align`` from the cube in xy it aims ``th.hover`` above the cube, then at the cube, so the
+    fingers come down around it instead of pushing it from the side. The leg's reward is still
+    earned only at the cube: ``align >= tau_reach`` hands the target over before the hover zone pays.
+    """
+    th = th or FetchThresholds()
 
     def block(o: Any) -> np.ndarray:
         return _o(o)[..., 3:6]
 
+    def approach(o: Any) -> np.ndarray:
+        b = block(o)
+        if th.hover == 0:
+            return b
+        far = np.linalg.norm(_o(o)[..., 0:2] - b[..., :2], axis=-1) > th.align
+        return b + np.where(far, th.hover, 0.0)[..., None] * np.array([0.0, 0.0, 1.0])
+
     def goal(o: Any) -> np.ndarray:
         return o["desired_goal"]
 
-    return {"reached": block, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
+    return {"reached": approach, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
 
 
 def target_within(th: FetchThresholds | None = None) -> Any:
@@ -209,7 +238,7 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     from precondrl.placements.targets import SubgoalTargets
 
     def with_targets(placed: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
-        return SubgoalTargets(placed, make_targets(), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
+        return SubgoalTargets(placed, make_targets(thresholds), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
 
     gym.register_envs(gymnasium_robotics)
     kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}

@@ -29,6 +29,8 @@ class Domain:
         paper: the paper's rows, ``{method: {env_steps, success_mean, success_std, norm_return}}``.
         agent: ``"ppo_rnd"`` (own loop) or ``"sac_her"`` (SB3).
         eval_episodes: default evaluation episodes.
+        env_options: ``options -> make_env keyword arguments`` for ``--env-set KEY=VALUE`` (kept in
+            the run's ``config.json`` as ``env_config``); raises ``ValueError`` naming a bad key.
     """
 
     env_id: str
@@ -40,6 +42,15 @@ class Domain:
     agent: str = "ppo_rnd"
     eval_episodes: int = 500
     policy_label: str = "PPO + RND"
+    env_options: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+
+    def env_kwargs(self, options: dict[str, Any] | None) -> dict[str, Any]:
+        """``make_env`` keyword arguments for a run's ``env_config`` (``{}`` when it has none)."""
+        if not options:
+            return {}
+        if self.env_options is None:
+            raise ValueError(f"{self.env_id} takes no env options, got {sorted(options)}")
+        return self.env_options(options)
 
 
 def _minigrid() -> Domain:
@@ -63,8 +74,15 @@ def _fetch() -> Domain:
         "se": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
         "sl": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
     }
+    def options(cfg: dict[str, Any]) -> dict[str, Any]:
+        fields = fetch.FetchThresholds.__dataclass_fields__
+        bad = sorted(set(cfg) - set(fields))
+        if bad:
+            raise ValueError(f"unknown fetch env option(s) {bad}; FetchThresholds fields are: {', '.join(fields)}")
+        return {"thresholds": fetch.FetchThresholds(**cfg)}
+
     return Domain("fetch-pick-place", fetch.ENV_ID, fetch.make_env, fetch.make_bn, 50, paper, agent="sac_her",
-                  eval_episodes=100, policy_label="SAC + HER")
+                  eval_episodes=100, policy_label="SAC + HER", env_options=options)
 
 
 def _astoria() -> Domain:

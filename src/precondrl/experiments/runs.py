@@ -87,13 +87,14 @@ def _build_sac(config: dict[str, Any]) -> Any:
     cfg = SACHERConfig(**{**config["agent_config"], "net_arch": tuple(config["agent_config"]["net_arch"])})
     placement = _train_placement(config["placement"])
     seed = int(config["seed"])
-    agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed), cfg)
+    kw = dom.env_kwargs(config.get("env_config"))
+    agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed, **kw), cfg)
     if placement in SL_PLACEMENTS:
         head = agent.envs.envs[0].get_wrapper_attr("head")
-        agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False)
+        agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False, **kw)
         agent.on_save = lambda run: torch.save(head.state_dict(), run / "sl_head.pt")
     if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
-        agent.eval_env_fns["sv"] = lambda: dom.make_env("sv")
+        agent.eval_env_fns["sv"] = lambda: dom.make_env("sv", **kw)
     return agent
 
 
@@ -103,9 +104,10 @@ def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> A
         return _build_sac(config)
     placement = eval_placement or _train_placement(config["placement"])
     max_steps = int(config["max_steps"])
+    kw = dom.env_kwargs(config.get("env_config"))
 
     def make() -> Any:
-        return dom.make_env(placement, max_steps=max_steps)
+        return dom.make_env(placement, max_steps=max_steps, **kw)
 
     if config["placement"] == "maskable_ppo":
         from precondrl.agents.sb3 import MaskablePPOAgent
@@ -146,8 +148,10 @@ def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) 
 
 def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
           resume: bool = False, progress: bool = True, max_steps: int | None = None,
-          agent_overrides: dict[str, Any] | None = None) -> Path:
+          agent_overrides: dict[str, Any] | None = None, env_config: dict[str, Any] | None = None) -> Path:
     """Train one (ENV, placement, seed) cell into a run directory and return it.
+
+    ``env_config``: domain options (e.g. Fetch thresholds), validated here and kept in ``config.json``.
 
     Raises:
         UnknownEnvError: unknown ENV id.
@@ -166,10 +170,14 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
         if cfg_path.exists():
             raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
         agent_cfg = _agent_config(dom.agent, steps, seed, agent_overrides or {})
+        try:
+            dom.env_kwargs(env_config)
+        except (TypeError, ValueError) as e:
+            raise PrecondError(f"bad --env-set option: {e}") from e
         config = {"env_id": env_id, "placement": placement, "steps": steps, "seed": seed,
                   "max_steps": max_steps or dom.t_max, "t_max": dom.t_max,
                   "agent": "maskable_ppo" if placement == "maskable_ppo" else dom.agent,
-                  "agent_config": agent_cfg}
+                  "agent_config": agent_cfg, **({"env_config": dict(env_config)} if env_config else {})}
         run.mkdir(parents=True, exist_ok=True)
         cfg_path.write_text(json.dumps(config, indent=2))
     meta_path = run / "meta.json"
@@ -330,7 +338,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     tracer = JsonlTracer(trace_path)
     t0 = time.perf_counter()
     if dom.agent == "sac_her":
-        res = _evaluate_compound(run, agent, dom, env_placement, episodes, seed, tracer, deterministic)
+        res = _evaluate_compound(run, config, agent, dom, env_placement, episodes, seed, tracer)
     else:
         res = _evaluate_discrete(agent, config, dom, env_placement, episodes, seed, tracer, deterministic)
     tracer.close()
@@ -368,8 +376,8 @@ def _evaluate_taxi(run: Path, config: dict[str, Any], placement: str, episodes: 
     return out[placement]
 
 
-def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes: int, seed: int, tracer: Any,
-                       deterministic: bool) -> dict[str, Any]:
+def _evaluate_compound(run: Path, config: dict[str, Any], agent: Any, dom: Any, placement: str, episodes: int,
+                       seed: int, tracer: Any) -> dict[str, Any]:
     from precondrl.agents.sac_her import evaluate_success
 
     kw: dict[str, Any] = {}
@@ -380,6 +388,7 @@ def _evaluate_compound(run: Path, agent: Any, dom: Any, placement: str, episodes
         head.load_state_dict(torch.load(run / "sl_head.pt"))
         kw = {"sl_head": head, "sl_training": False}
     # SAC is evaluated with its deterministic (mean) action, as is standard for Fetch
+    kw.update(dom.env_kwargs(config.get("env_config")))
     res = evaluate_success(agent.model, lambda: dom.make_env(placement, tracer=tracer, **kw), episodes, seed,
                            obs_norm=agent.obs_norm)
     res["norm_return"] = None  # Fetch reports success itself
@@ -401,7 +410,8 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
     # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
     # Verifier still checks every action it passes (and, for "sv", auto-fires a unique legal one).
     masks = placement in SV_PLACEMENTS or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
-    return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer),
+    kw = dom.env_kwargs(config.get("env_config"))
+    return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer, **kw),
                         policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
 
 
