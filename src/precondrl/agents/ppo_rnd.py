@@ -322,11 +322,9 @@ class PPORND:
                 buf, finished = source.next(more=self.update_idx + 1 < n_updates)
                 for r, counts in finished:
                     episodes.add(r, counts)
-                obs_b, next_obs_b, rew_b, done_b = buf.obs, buf.next_obs, buf.rew, buf.done
-                act_b, logp_b, vext_b, vint_b, mask_b, label_b = buf.act, buf.logp, buf.vext, buf.vint, buf.mask, buf.label
                 self.global_step += batch
                 # -------------------------------------------------------------- advantages
-                flat_next = next_obs_b.reshape(batch, -1)
+                flat_next = buf.next_obs.reshape(batch, -1)
                 if cfg.rnd:
                     self.obs_rms.update(flat_next)
                     int_r, rnd_in, rnd_tgt = self._intrinsic(flat_next)
@@ -335,16 +333,16 @@ class PPORND:
                     self.ret_rms.update(disc.reshape(-1))
                     int_r = int_r / np.sqrt(self.ret_rms.var + 1e-8)
                 else:
-                    int_r, rnd_in, rnd_tgt = np.zeros_like(rew_b), None, None
-                adv_e = _gae(rew_b, vext_b, buf.last_vext, done_b, cfg.gamma, cfg.gae_lambda)
-                adv_i = _gae(int_r, vint_b, buf.last_vint, np.zeros_like(done_b), cfg.int_gamma, cfg.gae_lambda)
-                ret_e, ret_i = adv_e + vext_b, adv_i + vint_b
+                    int_r, rnd_in, rnd_tgt = np.zeros_like(buf.rew), None, None
+                adv_e = _gae(buf.rew, buf.vext, buf.last_vext, buf.done, cfg.gamma, cfg.gae_lambda)
+                adv_i = _gae(int_r, buf.vint, buf.last_vint, np.zeros_like(buf.done), cfg.int_gamma, cfg.gae_lambda)
+                ret_e, ret_i = adv_e + buf.vext, adv_i + buf.vint
                 adv = cfg.ext_coef * adv_e + (cfg.int_coef * adv_i if cfg.rnd else 0.0)
                 # -------------------------------------------------------------- update
                 t_upd = time.perf_counter()
-                stats = self._update(obs_b.reshape(batch, -1), act_b.reshape(-1), logp_b.reshape(-1), adv.reshape(-1),
-                                     ret_e.reshape(-1), ret_i.reshape(-1), mask_b.reshape(batch, -1),
-                                     label_b.reshape(-1), rnd_in, rnd_tgt, rng)
+                stats = self._update(buf.obs.reshape(batch, -1), buf.act.reshape(-1), buf.logp.reshape(-1), adv.reshape(-1),
+                                     ret_e.reshape(-1), ret_i.reshape(-1), buf.mask.reshape(batch, -1),
+                                     buf.label.reshape(-1), rnd_in, rnd_tgt, rng)
                 self.update_idx += 1
                 # -------------------------------------------------------------- logging
                 now = time.perf_counter()
