@@ -47,6 +47,22 @@ def test_replay_buffer_stores_the_executed_gripper_value(backend):
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="backend"):
         SACHERConfig(backend="tf")
+    with pytest.raises(ValueError, match="random_eps"):
+        SACHERConfig(random_eps=1.5)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_random_actions_are_seeded_and_stored(backend):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "random_eps": 1.0, "backend": backend})
+    agent = SACHERAgent(lambda: make_env("baseline"), cfg)
+    agent.learn()
+    replica = np.random.default_rng([cfg.seed, 1])
+    expected = []
+    for _ in range(150):  # every action (warm-up included) is a draw from the model's own generator
+        replica.random(1)
+        expected.append(replica.uniform(-1.0, 1.0, size=(1, 4)))
+    stored = agent.model.replay_buffer.actions[:150]
+    assert np.allclose(stored, np.stack(expected).astype(np.float32))
 
 
 def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_path):

@@ -16,6 +16,10 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   running mean/std, clipped at 5, the HER baselines' normaliser): the buffer keeps raw
   observations, HER relabels them and normalises each sampled batch; evaluation normalises with the
   frozen statistics, which are checkpointed beside the model (``vecnormalize.pkl``).
+* ``random_eps`` (default 0): with that probability per env step the action is uniform in the
+  action box, as in the HER baselines' DDPG; :class:`RandomActionMixin` overrides SB3's
+  ``_sample_action`` hook, so the buffer stores the random action actually taken. It is BN-free
+  and applies to every row alike.
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -37,7 +41,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "SACHERAgent", "SACHERConfig", "evaluate_success", "sac_class"]
+__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "RandomActionMixin", "SACHERAgent", "SACHERConfig",
+           "evaluate_success", "sac_class"]
 
 
 @dataclass
@@ -64,10 +69,13 @@ class SACHERConfig:
     seed: int = 0
     backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
     normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
+    random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
             raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
+        if not 0.0 <= self.random_eps <= 1.0:
+            raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
 
 
 class ExecutedActionMixin:
@@ -85,8 +93,31 @@ class ExecutedActionMixin:
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
 
 
-class ExecutedActionSAC(ExecutedActionMixin, SAC):
-    """SB3 SAC whose replay buffer stores the executed action."""
+class RandomActionMixin:
+    """With probability ``random_eps`` per env step, replace the sampled action by a uniform one.
+
+    Set ``random_eps`` and ``eps_rng`` (a seeded ``np.random.Generator``) on the model; both are
+    saved with it, so a resumed run continues the same random stream.
+    """
+
+    policy: Any
+    random_eps: float = 0.0
+    eps_rng: np.random.Generator | None = None
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None,
+                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
+        if self.random_eps > 0 and self.eps_rng is not None:
+            pick = self.eps_rng.random(n_envs) < self.random_eps
+            if pick.any():
+                uniform = self.eps_rng.uniform(-1.0, 1.0, size=buffer_action.shape).astype(buffer_action.dtype)
+                buffer_action = np.where(pick[:, None], uniform, buffer_action)
+                action = self.policy.unscale_action(buffer_action)
+        return action, buffer_action
+
+
+class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, SAC):
+    """SB3 SAC whose replay buffer stores the executed action (and that can explore uniformly)."""
 
 
 def sac_class(backend: str, threads: int = 1) -> type:
@@ -103,7 +134,7 @@ def sac_class(backend: str, threads: int = 1) -> type:
         import sbx
     except ImportError as e:
         raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
-    return type("ExecutedActionSBXSAC", (ExecutedActionMixin, sbx.SAC), {})
+    return type("ExecutedActionSBXSAC", (ExecutedActionMixin, RandomActionMixin, sbx.SAC), {})
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
@@ -206,7 +237,7 @@ class SACHERAgent:
 
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
-        return sac_class(cfg.backend, cfg.torch_threads)(
+        model = sac_class(cfg.backend, cfg.torch_threads)(
             "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
             # a buffer larger than the run never fills: don't allocate (and checkpoint) the empty part
@@ -217,6 +248,8 @@ class SACHERAgent:
             policy_kwargs={"net_arch": list(cfg.net_arch)},
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
+        model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
+        return model
 
     def save_checkpoint(self) -> None:
         assert self.run is not None
