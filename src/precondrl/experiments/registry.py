@@ -74,6 +74,7 @@ def _fetch() -> Domain:
         "se": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
         "sl": {"env_steps": 100e3, "success_mean": 0.97, "success_std": float("nan"), "norm_return": float("nan")},
     }
+
     def options(cfg: dict[str, Any]) -> dict[str, Any]:
         fields = fetch.FetchThresholds.__dataclass_fields__
         bad = sorted(set(cfg) - set(fields))
