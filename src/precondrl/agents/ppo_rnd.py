@@ -304,7 +304,7 @@ class PPORND:
         if cfg.async_rollout:
             source = _AsyncRollouts(self, env_seed, np.random.default_rng([cfg.seed, self.update_idx, 1]))
         else:
-            source = _SyncRollouts(_Collector(self, self.net, env_seed, rng))
+            source = _SyncRollouts(self, env_seed, rng)
         writer = _tb_writer(run) if run else None
         metrics_fh = (run / "metrics.jsonl").open("a") if run else None
         episodes = _EpisodeLog()
@@ -513,10 +513,10 @@ class _Collector:
 class _SyncRollouts:
     """The plain PPO schedule: each rollout is collected with the current net, then the update runs."""
 
-    def __init__(self, collector: _Collector) -> None:
-        self.collector = collector
-        cfg = collector.cfg
-        self.buf = _Rollout.zeros(cfg.n_steps, cfg.n_envs, collector.obs.shape[1], collector.net.pi.out_features)
+    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator) -> None:
+        self.collector = _Collector(agent, agent.net, env_seed, rng)
+        cfg = agent.cfg
+        self.buf = _Rollout.zeros(cfg.n_steps, cfg.n_envs, agent.obs_dim, agent.n_policy)
 
     def next(self, more: bool) -> tuple[_Rollout, list[tuple[float, dict[str, int]]]]:
         return self.buf, self.collector.collect(self.buf)
@@ -545,8 +545,7 @@ class _AsyncRollouts:
                                 daemon=True)
         self.proc.start()
         child.close()
-        self.slot = 0
-        self.conn.send(("collect", self.slot))
+        self.conn.send(("collect", 0))
 
     def _publish(self) -> None:
         with torch.no_grad():
@@ -560,15 +559,14 @@ class _AsyncRollouts:
         slot, finished = msg[1], msg[2]
         if more:  # start the next rollout before this one's update: that is the overlap
             self._publish()
-            self.slot = 1 - slot
-            self.conn.send(("collect", self.slot))
+            self.conn.send(("collect", 1 - slot))
         return self.bufs[slot], finished
 
     def close(self) -> None:
         if self.proc.is_alive():
             try:
                 self.conn.send(("close", None))
-            except (BrokenPipeError, OSError):
+            except OSError:  # the worker is already gone
                 pass
             self.proc.join(timeout=10)
             if self.proc.is_alive():

@@ -192,17 +192,15 @@ def make_targets(th: FetchThresholds | None = None) -> dict[str | None, Any]:
     def block(o: Any) -> np.ndarray:
         return _o(o)[..., 3:6]
 
-    def approach(o: Any) -> np.ndarray:
+    def hover(o: Any) -> np.ndarray:
         b = block(o)
-        if th.hover == 0:
-            return b
         far = np.linalg.norm(_o(o)[..., 0:2] - b[..., :2], axis=-1) > th.align
         return b + np.where(far, th.hover, 0.0)[..., None] * np.array([0.0, 0.0, 1.0])
 
     def goal(o: Any) -> np.ndarray:
         return o["desired_goal"]
 
-    return {"reached": approach, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
+    return {"reached": hover if th.hover > 0 else block, "grasped": block, "transported": goal, "held_at_goal": goal, None: goal}
 
 
 def target_within(th: FetchThresholds | None = None) -> Any:
