@@ -49,6 +49,8 @@ def test_unknown_backend_is_refused():
         SACHERConfig(backend="tf")
     with pytest.raises(ValueError, match="random_eps"):
         SACHERConfig(random_eps=1.5)
+    with pytest.raises(ValueError, match="policy_ema"):
+        SACHERConfig(policy_ema=1.0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -83,3 +85,29 @@ def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_pat
     (tmp_path / "run" / "vecnormalize.pkl").unlink()
     with pytest.raises(CheckpointError, match="vecnormalize"):
         SACHERAgent(lambda: make_env("baseline"), cfg).load(tmp_path / "run" / "checkpoint.zip")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_policy_average_is_evaluated_saved_and_leaves_training_unchanged(tmp_path, backend):
+    cfg = SACHERConfig(**{**TINY, "backend": backend, "policy_ema": 0.9})
+    agent = SACHERAgent(lambda: make_env("se"), cfg)
+    rows = agent.learn(tmp_path / "run")
+    plain = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "backend": backend}))
+    plain_rows = plain.learn()
+    n = agent.model.replay_buffer.pos
+    # the average is only evaluated: same seed, same experience
+    np.testing.assert_array_equal(agent.model.replay_buffer.actions[:n], plain.model.replay_buffer.actions[:n])
+    assert "success_eval_raw" in rows[0] and "success_eval_raw" not in plain_rows[0]
+    model = agent.model
+    live = model._actor_weights()
+    assert any(not np.allclose(e, w) for e, w in zip(model.ema_params, live, strict=True))
+    obs, _ = make_env("se").reset(seed=5)
+    raw_action, _ = model.predict(obs, deterministic=True)
+    with model.averaged_actor():
+        averaged_action, _ = model.predict(obs, deterministic=True)
+    assert not np.allclose(raw_action, averaged_action)
+    assert all(np.array_equal(a, b) for a, b in zip(model._actor_weights(), live, strict=True))  # live weights restored
+    np.testing.assert_allclose(agent.act(obs), averaged_action, atol=1e-6)
+    loaded = SACHERAgent(lambda: make_env("se"), cfg)
+    loaded.load(tmp_path / "run" / "checkpoint.zip")
+    np.testing.assert_allclose(loaded.act(obs), averaged_action, atol=1e-6)  # the average is checkpointed

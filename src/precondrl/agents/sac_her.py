@@ -20,6 +20,13 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   action box, as in the HER baselines' DDPG; :class:`RandomActionMixin` overrides SB3's
   ``_sample_action`` hook, so the buffer stores the random action actually taken. It is BN-free
   and applies to every row alike.
+* ``policy_ema`` (default 0: off): :class:`PolicyAverageMixin` keeps a Polyak average of the
+  actor's weights (decay ``policy_ema`` per gradient step) after each ``train`` call, and every
+  evaluation and :meth:`SACHERAgent.act` use it. Training is unchanged (exploration still samples
+  from the live actor), so the same seed gives the same trajectory with and without it; the curve
+  then also records the live actor's success (``success_eval_raw``). Why: a Fetch policy at lr 1e-3
+  can swing between 10 % and 99 % success from one 16-step update burst to the next, and a single
+  final snapshot is a lottery.
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -29,7 +36,8 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -41,8 +49,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "RandomActionMixin", "SACHERAgent", "SACHERConfig",
-           "evaluate_success", "sac_class"]
+__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin", "SACHERAgent",
+           "SACHERConfig", "evaluate_success", "sac_class"]
 
 
 @dataclass
@@ -70,12 +78,15 @@ class SACHERConfig:
     backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
     normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
     random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
+    policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
             raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
+        if not 0.0 <= self.policy_ema < 1.0:
+            raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
 
 
 class ExecutedActionMixin:
@@ -116,8 +127,79 @@ class RandomActionMixin:
         return action, buffer_action
 
 
-class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, SAC):
-    """SB3 SAC whose replay buffer stores the executed action (and that can explore uniformly)."""
+class PolicyAverageMixin:
+    """Keep a Polyak average of the actor's weights; :meth:`averaged_actor` swaps it in.
+
+    Set ``policy_ema`` (decay per gradient step, 0 = off) on the model; the average (``ema_params``,
+    numpy arrays) is saved with it. A backend mixin placed before it supplies ``_actor_weights`` and
+    ``_set_actor_weights``.
+    """
+
+    policy_ema: float = 0.0
+    ema_params: list[np.ndarray] | None = None
+
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        super().train(gradient_steps, batch_size)  # type: ignore[misc]
+        if self.policy_ema <= 0:
+            return
+        live = self._actor_weights()
+        if self.ema_params is None:
+            self.ema_params = live
+            return
+        d = self.policy_ema ** gradient_steps  # one blend per call, as gradient_steps blends of policy_ema
+        self.ema_params = [d * e + (1 - d) * w for e, w in zip(self.ema_params, live, strict=True)]
+
+    @contextmanager
+    def averaged_actor(self) -> Iterator[None]:
+        """Act with the averaged weights inside the block (the live ones when there is no average yet)."""
+        if self.ema_params is None:
+            yield
+            return
+        live = self._actor_weights()
+        self._set_actor_weights(self.ema_params)
+        try:
+            yield
+        finally:
+            self._set_actor_weights(live)
+
+    def _actor_weights(self) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
+        raise NotImplementedError
+
+
+class _TorchActorWeights:
+    actor: Any
+
+    def _actor_weights(self) -> list[np.ndarray]:
+        return [p.detach().cpu().numpy().copy() for p in self.actor.state_dict().values()]
+
+    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
+        import torch
+
+        keys = list(self.actor.state_dict())
+        self.actor.load_state_dict({k: torch.as_tensor(w) for k, w in zip(keys, weights, strict=True)})
+
+
+class _JaxActorWeights:
+    policy: Any
+
+    def _actor_weights(self) -> list[np.ndarray]:
+        import jax
+
+        return [np.array(w) for w in jax.tree_util.tree_leaves(self.policy.actor_state.params)]
+
+    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
+        import jax
+
+        state = self.policy.actor_state
+        tree = jax.tree_util.tree_structure(state.params)
+        self.policy.actor_state = state.replace(params=jax.tree_util.tree_unflatten(tree, list(weights)))
+
+
+class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeights, PolicyAverageMixin, SAC):
+    """SB3 SAC whose replay buffer stores the executed action (it can explore uniformly and average its actor)."""
 
 
 def sac_class(backend: str, threads: int = 1) -> type:
@@ -134,15 +216,32 @@ def sac_class(backend: str, threads: int = 1) -> type:
         import sbx
     except ImportError as e:
         raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
-    return type("ExecutedActionSBXSAC", (ExecutedActionMixin, RandomActionMixin, sbx.SAC), {})
+    return type("ExecutedActionSBXSAC",
+                (ExecutedActionMixin, RandomActionMixin, _JaxActorWeights, PolicyAverageMixin, sbx.SAC), {})
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
-                     deterministic: bool = True, obs_norm: Any = None) -> dict[str, Any]:
+                     deterministic: bool = True, obs_norm: Any = None, averaged: bool = True) -> dict[str, Any]:
     """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts.
 
     ``obs_norm``: the training ``VecNormalize`` (if any); its frozen statistics normalise what the model sees.
+    ``averaged``: act with the model's averaged actor (:class:`PolicyAverageMixin`) when it keeps one.
     """
+    with _actor(model, averaged):
+        res = _success(model, make_env, episodes, seed, deterministic, obs_norm)
+    return {**res, "deterministic": deterministic, "averaged": averaged and _averages(model)}
+
+
+def _averages(model: Any) -> bool:
+    return getattr(model, "ema_params", None) is not None
+
+
+def _actor(model: Any, averaged: bool) -> Any:
+    return model.averaged_actor() if averaged and _averages(model) else nullcontext()
+
+
+def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
+             deterministic: bool, obs_norm: Any) -> dict[str, Any]:
     env = make_env()
     successes: list[float] = []
     counts: dict[str, int] = {}
@@ -191,6 +290,9 @@ class _EvalCallback(BaseCallback):
                 key = "success_eval" if name == "main" else f"success_eval_{name}"
                 row[key] = ev["success_rate"]
                 row["trace_counts" if name == "main" else f"trace_counts_{name}"] = ev["trace_counts"]
+                if ev["averaged"]:  # the live actor too, on the same episodes
+                    row[f"{key}_raw"] = evaluate_success(self.model, fn, cfg.eval_episodes, seed=2_000_000 + n,
+                                                         obs_norm=self.agent.obs_norm, averaged=False)["success_rate"]
             row["eval_s"] = round(time.perf_counter() - t, 1)
             self.rows.append(row)
             if self.fh:
@@ -249,6 +351,7 @@ class SACHERAgent:
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
         model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
+        model.policy_ema = cfg.policy_ema
         return model
 
     def save_checkpoint(self) -> None:
@@ -306,7 +409,8 @@ class SACHERAgent:
     def act(self, obs: Any, deterministic: bool = True) -> np.ndarray:
         if self.obs_norm is not None:
             obs = self.obs_norm.normalize_obs(obs)
-        action, _ = self.model.predict(obs, deterministic=deterministic)
+        with _actor(self.model, True):
+            action, _ = self.model.predict(obs, deterministic=deterministic)
         return np.asarray(action)
 
     def config_dict(self) -> dict[str, Any]:

@@ -346,7 +346,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     res.update({"placement": placement, "run_placement": config["placement"], "env_id": config["env_id"],
                 "seed": config["seed"], "env_steps": int(steps) if steps else _trained_steps(run, config),
                 "eval_seed": seed,
-                "max_steps": config["max_steps"], "t_max": dom.t_max, "deterministic": deterministic,
+                "max_steps": config["max_steps"], "t_max": dom.t_max,
+                "deterministic": res.get("deterministic", deterministic),  # SAC: always its mean action
                 "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
     (run / f"eval_{placement}.json").write_text(json.dumps(res, indent=1))
     return res
