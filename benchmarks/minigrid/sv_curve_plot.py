@@ -3,7 +3,8 @@
 Usage: python benchmarks/minigrid/sv_curve_plot.py OUT.png RESULT.jsonl [RESULT.jsonl ...]
 
 Snapshots are matched by position (every seed used the same STEP list); the x value is the mean of
-their env steps. Prints a markdown table of mean success per snapshot, per-seed values in brackets.
+their env steps. Prints a markdown table of mean success per snapshot (per-seed values in brackets) and mean
+normalised return.
 """
 
 import json
@@ -20,13 +21,17 @@ def main() -> None:
     runs = [[json.loads(line) for line in Path(f).read_text().splitlines() if line.strip()] for f in files]
     n = min(len(r) for r in runs)
     steps = np.array([[r[k]["env_steps"] for r in runs] for k in range(n)]).mean(1)
-    succ = {key: np.array([[r[k][key]["success"] for r in runs] for k in range(n)]) for key, _ in ROWS}
-    print(f"| env steps | {' | '.join(label for _, label in ROWS)} |")
-    print("|---|" + "---|" * len(ROWS))
+    def metric(name: str) -> dict[str, np.ndarray]:
+        return {key: np.array([[r[k][key][name] for r in runs] for k in range(n)]) for key, _ in ROWS}
+
+    succ, ret = metric("success"), metric("norm_return")
+    print(f"| env steps | {' | '.join(label for _, label in ROWS)} | norm. return: {' / '.join(k for k, _ in ROWS)} |")
+    print("|---|" + "---|" * (len(ROWS) + 1))
     for k in range(n):
         cells = [f"{100 * succ[key][k].mean():.1f} % ({', '.join(f'{100 * v:.1f}' for v in succ[key][k])})"
                  for key, _ in ROWS]
-        print(f"| {steps[k] / 1000:.0f}k | {' | '.join(cells)} |")
+        rets = " / ".join(f"{ret[key][k].mean():.3f}" for key, _ in ROWS)
+        print(f"| {steps[k] / 1000:.0f}k | {' | '.join(cells)} | {rets} |")
 
     import matplotlib
 
