@@ -131,12 +131,14 @@ class PolicyAverageMixin:
     """Keep a Polyak average of the actor's weights; :meth:`averaged_actor` swaps it in.
 
     Set ``policy_ema`` (decay per gradient step, 0 = off) on the model; the average (``ema_params``,
-    numpy arrays) is saved with it. A backend mixin placed before it supplies ``_actor_weights`` and
-    ``_set_actor_weights``.
+    numpy arrays) is saved with it. A backend mixin (``_TorchActorWeights``, ``_JaxActorWeights``)
+    supplies the two weight accessors.
     """
 
     policy_ema: float = 0.0
     ema_params: list[np.ndarray] | None = None
+    _actor_weights: Callable[[], list[np.ndarray]]
+    _set_actor_weights: Callable[[list[np.ndarray]], None]
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
         super().train(gradient_steps, batch_size)  # type: ignore[misc]
@@ -161,12 +163,6 @@ class PolicyAverageMixin:
             yield
         finally:
             self._set_actor_weights(live)
-
-    def _actor_weights(self) -> list[np.ndarray]:
-        raise NotImplementedError
-
-    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
-        raise NotImplementedError
 
 
 class _TorchActorWeights:

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Fetch cells under one change to the main Fetch apparatus (sbx, train_freq = gradient_steps = 16);
+# each variant has its own run and result directories.
+# Usage: bash benchmarks/fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...
+#   e.g. bash benchmarks/fetch_variant.sh ema se_targets:0:100000
+# Variants (results in benchmarks/results/VARIANT/fetch-pick-place, read by
+#   precondrl table fetch-pick-place --results benchmarks/results/VARIANT):
+#   hover           --env-set hover=0.04: the reach leg aims 4 cm above the cube until within 2 cm
+#                   of it in xy, then at the cube (results/hover/baseline-s0 links to the main baseline)
+#   random-eps      --set random_eps=0.3: 30 % of env steps take a uniform action (BN-free, every row)
+#   ema             --set policy_ema=0.995: evaluate a Polyak average of the actor; training is the
+#                   main cells' exactly, the live actor's success is logged as success_eval_raw
+#   ema-random-eps  both of the last two; training is random-eps's exactly
+set -euo pipefail
+variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
+case $variant in
+  hover) extra="--env-set hover=0.04" ;;
+  random-eps) extra="random_eps=0.3" ;;
+  ema) extra="policy_ema=0.995" ;;
+  ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema or ema-random-eps" >&2; exit 2 ;;
+esac
+RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
+  TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \
+  exec bash "$(dirname "$0")/cells.sh" fetch-pick-place "$@"
