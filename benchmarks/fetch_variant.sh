@@ -11,6 +11,8 @@
 #   ema             --set policy_ema=0.995: evaluate a Polyak average of the actor; training is the
 #                   main cells' exactly, the live actor's success is logged as success_eval_raw
 #   ema-random-eps  both of the last two; training is random-eps's exactly
+#   ema-random-eps-ln  ema-random-eps plus --set critic_layer_norm=true: LayerNorm in the critics
+#                   (sbx's DroQ option) against the early Q divergence that sank se_targets s0 under random-eps
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 case $variant in
@@ -18,7 +20,8 @@ case $variant in
   random-eps) extra="random_eps=0.3" ;;
   ema) extra="policy_ema=0.995" ;;
   ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema or ema-random-eps" >&2; exit 2 ;;
+  ema-random-eps-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true" ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps or ema-random-eps-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \

@@ -51,6 +51,29 @@ def test_unknown_backend_is_refused():
         SACHERConfig(random_eps=1.5)
     with pytest.raises(ValueError, match="policy_ema"):
         SACHERConfig(policy_ema=1.0)
+    with pytest.raises(ValueError, match="critic_layer_norm.*sbx"):
+        SACHERConfig(critic_layer_norm=True, backend="sb3")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("sbx") is None, reason="sbx-rl not installed")
+def test_critic_layer_norm_puts_layernorm_in_the_critics_only(tmp_path):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": "sbx", "critic_layer_norm": True})
+    agent = SACHERAgent(lambda: make_env("se"), cfg)
+    agent.learn(tmp_path / "run")
+    import jax
+
+    def has_layernorm(tree):
+        return any("LayerNorm" in str(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
+
+    assert has_layernorm(agent.model.policy.qf_state.params)
+    assert not has_layernorm(agent.model.policy.actor_state.params)
+    plain = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9,
+                                                                "backend": "sbx"}))
+    plain.learn()
+    assert not has_layernorm(plain.model.policy.qf_state.params)
+    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**cfg.__dict__, "total_steps": 200}))
+    resumed.learn(tmp_path / "run", resume=True)  # the checkpoint round-trips the LayerNorm critic
+    assert has_layernorm(resumed.model.policy.qf_state.params) and resumed.model.num_timesteps == 200
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -79,6 +79,7 @@ class SACHERConfig:
     normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
     random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
+    critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (backend="sbx" only)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
@@ -87,6 +88,8 @@ class SACHERConfig:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
         if not 0.0 <= self.policy_ema < 1.0:
             raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
+        if self.critic_layer_norm and self.backend != "sbx":
+            raise ValueError("critic_layer_norm=True needs backend='sbx' (SB3's torch critic has no LayerNorm option)")
 
 
 class ExecutedActionMixin:
@@ -343,7 +346,7 @@ class SACHERAgent:
             learning_starts=cfg.learning_starts,
             batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
             gradient_steps=cfg.gradient_steps, ent_coef=cfg.ent_coef, seed=cfg.seed, verbose=0,
-            policy_kwargs={"net_arch": list(cfg.net_arch)},
+            policy_kwargs={"net_arch": list(cfg.net_arch), **({"layer_norm": True} if cfg.critic_layer_norm else {})},
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
         model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
