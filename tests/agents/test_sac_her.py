@@ -51,29 +51,38 @@ def test_unknown_backend_is_refused():
         SACHERConfig(random_eps=1.5)
     with pytest.raises(ValueError, match="policy_ema"):
         SACHERConfig(policy_ema=1.0)
-    with pytest.raises(ValueError, match="critic_layer_norm.*sbx"):
-        SACHERConfig(critic_layer_norm=True, backend="sb3")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("sbx") is None, reason="sbx-rl not installed")
-def test_critic_layer_norm_puts_layernorm_in_the_critics_only(tmp_path):
-    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": "sbx", "critic_layer_norm": True})
-    agent = SACHERAgent(lambda: make_env("se"), cfg)
+def _layer_norms(model):
+    """(critic, actor) LayerNorm counts of a SAC model of either backend."""
+    if hasattr(model.policy, "qf_state"):  # sbx: flax parameter trees
+        import jax
+
+        def count(tree):
+            return sum("LayerNorm" in str(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
+
+        return count(model.policy.qf_state.params), count(model.policy.actor_state.params)
+    from torch import nn
+
+    def count(module):
+        return sum(isinstance(m, nn.LayerNorm) for m in module.modules())
+
+    return count(model.critic) + count(model.critic_target), count(model.actor)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_critic_layer_norm_puts_layernorm_in_the_critics_only(tmp_path, backend):
+    base = {**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend}
+    agent = SACHERAgent(lambda: make_env("se"), SACHERConfig(**base, critic_layer_norm=True))
     agent.learn(tmp_path / "run")
-    import jax
-
-    def has_layernorm(tree):
-        return any("LayerNorm" in str(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
-
-    assert has_layernorm(agent.model.policy.qf_state.params)
-    assert not has_layernorm(agent.model.policy.actor_state.params)
-    plain = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9,
-                                                                "backend": "sbx"}))
+    critic_ln, actor_ln = _layer_norms(agent.model)
+    assert critic_ln > 0 and actor_ln == 0
+    plain = SACHERAgent(lambda: make_env("se"), SACHERConfig(**base))
     plain.learn()
-    assert not has_layernorm(plain.model.policy.qf_state.params)
-    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**cfg.__dict__, "total_steps": 200}))
-    resumed.learn(tmp_path / "run", resume=True)  # the checkpoint round-trips the LayerNorm critic
-    assert has_layernorm(resumed.model.policy.qf_state.params) and resumed.model.num_timesteps == 200
+    assert _layer_norms(plain.model) == (0, 0)
+    resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**base, "total_steps": 200, "critic_layer_norm": True}))
+    resumed.learn(tmp_path / "run", resume=True)  # the checkpoint round-trips the LayerNorm critics
+    assert _layer_norms(resumed.model) == (critic_ln, 0) and resumed.model.num_timesteps == 200
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

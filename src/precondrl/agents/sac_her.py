@@ -46,6 +46,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.sac.policies import MultiInputPolicy
 
 from precondrl.core.errors import CheckpointError
 
@@ -79,7 +80,7 @@ class SACHERConfig:
     normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
     random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
-    critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (backend="sbx" only)
+    critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
@@ -88,8 +89,6 @@ class SACHERConfig:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
         if not 0.0 <= self.policy_ema < 1.0:
             raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
-        if self.critic_layer_norm and self.backend != "sbx":
-            raise ValueError("critic_layer_norm=True needs backend='sbx' (SB3's torch critic has no LayerNorm option)")
 
 
 class ExecutedActionMixin:
@@ -166,6 +165,26 @@ class PolicyAverageMixin:
             yield
         finally:
             self._set_actor_weights(live)
+
+
+class LayerNormCriticPolicy(MultiInputPolicy):
+    """SB3's ``MultiInputPolicy`` whose critics put a LayerNorm after each hidden Linear (before
+    its activation), as sbx's ``layer_norm=True`` does; the actor is unchanged."""
+
+    def make_critic(self, features_extractor: Any = None) -> Any:
+        from torch import nn
+
+        critic = super().make_critic(features_extractor)
+        for idx, q_net in enumerate(critic.q_networks):
+            linears = [m for m in q_net if isinstance(m, nn.Linear)]
+            layers: list[nn.Module] = []
+            for m in q_net:
+                layers.append(m)
+                if isinstance(m, nn.Linear) and m is not linears[-1]:
+                    layers.append(nn.LayerNorm(m.out_features))
+            critic.q_networks[idx] = nn.Sequential(*layers).to(self.device)
+            critic.add_module(f"qf{idx}", critic.q_networks[idx])
+        return critic
 
 
 class _TorchActorWeights:
@@ -338,15 +357,17 @@ class SACHERAgent:
 
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
+        layer_norm = cfg.critic_layer_norm
+        policy: Any = LayerNormCriticPolicy if layer_norm and cfg.backend == "sb3" else "MultiInputPolicy"
         model = sac_class(cfg.backend, cfg.torch_threads)(
-            "MultiInputPolicy", self.venv, replay_buffer_class=HerReplayBuffer,
+            policy, self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
             # a buffer larger than the run never fills: don't allocate (and checkpoint) the empty part
             learning_rate=cfg.learning_rate, buffer_size=min(cfg.buffer_size, cfg.total_steps),
             learning_starts=cfg.learning_starts,
             batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
             gradient_steps=cfg.gradient_steps, ent_coef=cfg.ent_coef, seed=cfg.seed, verbose=0,
-            policy_kwargs={"net_arch": list(cfg.net_arch), **({"layer_norm": True} if cfg.critic_layer_norm else {})},
+            policy_kwargs={"net_arch": list(cfg.net_arch), **({"layer_norm": True} if layer_norm and cfg.backend == "sbx" else {})},
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
         model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
