@@ -176,13 +176,11 @@ class LayerNormCriticPolicy(MultiInputPolicy):
 
         critic = super().make_critic(features_extractor)
         for idx, q_net in enumerate(critic.q_networks):
-            linears = [m for m in q_net if isinstance(m, nn.Linear)]
+            *hidden, out = q_net  # the last module is the Q output layer: no LayerNorm after it
             layers: list[nn.Module] = []
-            for m in q_net:
-                layers.append(m)
-                if isinstance(m, nn.Linear) and m is not linears[-1]:
-                    layers.append(nn.LayerNorm(m.out_features))
-            critic.q_networks[idx] = nn.Sequential(*layers).to(self.device)
+            for m in hidden:
+                layers += [m, nn.LayerNorm(m.out_features)] if isinstance(m, nn.Linear) else [m]
+            critic.q_networks[idx] = nn.Sequential(*layers, out).to(self.device)
             critic.add_module(f"qf{idx}", critic.q_networks[idx])
         return critic
 
@@ -357,8 +355,13 @@ class SACHERAgent:
 
         cfg = self.cfg
         torch.set_num_threads(cfg.torch_threads)
-        layer_norm = cfg.critic_layer_norm
-        policy: Any = LayerNormCriticPolicy if layer_norm and cfg.backend == "sb3" else "MultiInputPolicy"
+        policy: Any = "MultiInputPolicy"
+        policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
+        if cfg.critic_layer_norm:  # sbx has the option; SB3's torch critic gets it from a make_critic hook
+            if cfg.backend == "sbx":
+                policy_kwargs["layer_norm"] = True
+            else:
+                policy = LayerNormCriticPolicy
         model = sac_class(cfg.backend, cfg.torch_threads)(
             policy, self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
@@ -367,7 +370,7 @@ class SACHERAgent:
             learning_starts=cfg.learning_starts,
             batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma, train_freq=cfg.train_freq,
             gradient_steps=cfg.gradient_steps, ent_coef=cfg.ent_coef, seed=cfg.seed, verbose=0,
-            policy_kwargs={"net_arch": list(cfg.net_arch), **({"layer_norm": True} if layer_norm and cfg.backend == "sbx" else {})},
+            policy_kwargs=policy_kwargs,
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
         model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
