@@ -13,6 +13,8 @@
 #   ema-random-eps  both of the last two; training is random-eps's exactly
 #   ema-random-eps-ln  ema-random-eps plus --set critic_layer_norm=true: LayerNorm in the critics
 #                   (sbx's DroQ option) against the early Q divergence that sank se_targets s0 under random-eps
+#   ez-ln           ema-random-eps-ln with the random actions held: random_eps=0.1 random_hold=8 (a uniform
+#                   action held 1-8 steps; about a third of the steps random, as at random_eps=0.3)
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 case $variant in
@@ -21,7 +23,8 @@ case $variant in
   ema) extra="policy_ema=0.995" ;;
   ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
   ema-random-eps-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps or ema-random-eps-ln" >&2; exit 2 ;;
+  ez-ln) extra="random_eps=0.1 random_hold=8 policy_ema=0.995 critic_layer_norm=true" ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln or ez-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \

@@ -49,6 +49,8 @@ def test_unknown_backend_is_refused():
         SACHERConfig(backend="tf")
     with pytest.raises(ValueError, match="random_eps"):
         SACHERConfig(random_eps=1.5)
+    with pytest.raises(ValueError, match="random_hold"):
+        SACHERConfig(random_hold=0)
     with pytest.raises(ValueError, match="policy_ema"):
         SACHERConfig(policy_ema=1.0)
 
@@ -97,6 +99,31 @@ def test_random_actions_are_seeded_and_stored(backend):
         expected.append(replica.uniform(-1.0, 1.0, size=(1, 4)))
     stored = agent.model.replay_buffer.actions[:150]
     assert np.allclose(stored, np.stack(expected).astype(np.float32))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_held_random_actions_run_in_seeded_segments_that_end_with_the_episode(backend):
+    hold = 4
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "random_eps": 1.0,
+                          "random_hold": hold, "backend": backend})
+    agent = SACHERAgent(lambda: make_env("baseline"), cfg)
+    agent.learn()
+    replica = np.random.default_rng([cfg.seed, 1])
+    expected, left, current = [], 0, None
+    for step in range(150):
+        replica.random(1)  # the eps draw happens every step, held or not
+        if left > 0:
+            left -= 1
+        else:
+            current = replica.uniform(-1.0, 1.0, size=(1, 4))
+            left = int(replica.integers(1, hold + 1, size=1)[0]) - 1
+        expected.append(current)
+        if (step + 1) % 50 == 0:  # Fetch episodes are 50 steps: the segment ends with the episode
+            left = 0
+    stored = agent.model.replay_buffer.actions[:150]
+    assert np.allclose(stored, np.stack(expected).astype(np.float32))
+    runs = 1 + np.count_nonzero(np.any(np.diff(stored[:, 0], axis=0) != 0, axis=1))
+    assert 150 / hold < runs < 150  # held segments, of mean length (1 + hold) / 2
 
 
 def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_path):

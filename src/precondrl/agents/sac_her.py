@@ -18,8 +18,9 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   frozen statistics, which are checkpointed beside the model (``vecnormalize.pkl``).
 * ``random_eps`` (default 0): with that probability per env step the action is uniform in the
   action box, as in the HER baselines' DDPG; :class:`RandomActionMixin` overrides SB3's
-  ``_sample_action`` hook, so the buffer stores the random action actually taken. It is BN-free
-  and applies to every row alike.
+  ``_sample_action`` hook, so the buffer stores the random action actually taken. ``random_hold``
+  > 1 holds each random action for a random number of steps (temporally extended exploration).
+  Both are BN-free and apply to every row alike.
 * ``policy_ema`` (default 0: off): :class:`PolicyAverageMixin` keeps a Polyak average of the
   actor's weights (decay ``policy_ema`` per gradient step) after each ``train`` call, and every
   evaluation and :meth:`SACHERAgent.act` use it. Training is unchanged (exploration still samples
@@ -79,6 +80,7 @@ class SACHERConfig:
     backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
     normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
     random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
+    random_hold: int = 1  # a random action is held for 1..random_hold steps (uniform; 1: a fresh draw per step)
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
 
@@ -87,6 +89,8 @@ class SACHERConfig:
             raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
+        if not isinstance(self.random_hold, int) or self.random_hold < 1:
+            raise ValueError(f"random_hold is a number of steps >= 1 (1: no holding), got {self.random_hold!r}")
         if not 0.0 <= self.policy_ema < 1.0:
             raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
 
@@ -109,24 +113,50 @@ class ExecutedActionMixin:
 class RandomActionMixin:
     """With probability ``random_eps`` per env step, replace the sampled action by a uniform one.
 
-    Set ``random_eps`` and ``eps_rng`` (a seeded ``np.random.Generator``) on the model; both are
-    saved with it, so a resumed run continues the same random stream.
+    Set ``random_eps``, ``random_hold`` and ``eps_rng`` (a seeded ``np.random.Generator``) on the
+    model; all are saved with it, so a resumed run continues the same random stream. With
+    ``random_hold`` = k > 1 a random action, once drawn, is held for a duration drawn uniformly from
+    1..k steps (no new draw while it lasts; it ends with the episode): temporally extended
+    epsilon-greedy (Dabney et al. 2021), so that random closing-and-lifting is a segment, not
+    k independent coin flips. k = 1 is the per-step draw, with the same random stream as before.
     """
 
     policy: Any
     random_eps: float = 0.0
+    random_hold: int = 1
     eps_rng: np.random.Generator | None = None
+    _hold_left: np.ndarray | None = None  # steps the current random segment still runs, per env
+    _hold_action: np.ndarray | None = None
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None,
                        n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
-        if self.random_eps > 0 and self.eps_rng is not None:
-            pick = self.eps_rng.random(n_envs) < self.random_eps
-            if pick.any():
-                uniform = self.eps_rng.uniform(-1.0, 1.0, size=buffer_action.shape).astype(buffer_action.dtype)
-                buffer_action = np.where(pick[:, None], uniform, buffer_action)
-                action = self.policy.unscale_action(buffer_action)
+        if self.random_eps <= 0 or self.eps_rng is None:
+            return action, buffer_action
+        if self._hold_left is None or self._hold_action is None:
+            self._hold_left = np.zeros(n_envs, dtype=np.int64)
+            self._hold_action = np.zeros_like(buffer_action)
+        held = self._hold_left > 0
+        pick = (self.eps_rng.random(n_envs) < self.random_eps) & ~held
+        if held.any():
+            buffer_action = np.where(held[:, None], self._hold_action, buffer_action)
+            self._hold_left = np.where(held, self._hold_left - 1, self._hold_left)
+        if pick.any():
+            uniform = self.eps_rng.uniform(-1.0, 1.0, size=buffer_action.shape).astype(buffer_action.dtype)
+            if self.random_hold > 1:  # this step is the segment's first
+                duration = self.eps_rng.integers(1, self.random_hold + 1, size=n_envs)
+                self._hold_left = np.where(pick, duration - 1, self._hold_left)
+                self._hold_action = np.where(pick[:, None], uniform, self._hold_action)
+            buffer_action = np.where(pick[:, None], uniform, buffer_action)
+        if pick.any() or held.any():
+            action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
+
+    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
+                          dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        if self._hold_left is not None:
+            self._hold_left = np.where(dones, 0, self._hold_left)  # a random segment ends with its episode
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
 
 
 class PolicyAverageMixin:
@@ -374,6 +404,7 @@ class SACHERAgent:
             tensorboard_log=str(self.run / "tb") if self.run else None,
         )
         model.random_eps, model.eps_rng = cfg.random_eps, np.random.default_rng([cfg.seed, 1])
+        model.random_hold = cfg.random_hold
         model.policy_ema = cfg.policy_ema
         return model
 
