@@ -15,6 +15,8 @@
 #                   (sbx's DroQ option) against the early Q divergence that sank se_targets s0 under random-eps
 #   ez-ln           ema-random-eps-ln with the random actions held: random_eps=0.1 random_hold=8 (a uniform
 #                   action held 1-8 steps; about a third of the steps random, as at random_eps=0.3)
+#   utd2-ln, utd4-ln  ema-random-eps-ln with 2 or 4 gradient steps per env step (gradient_steps=32 or 64
+#                   every 16 env steps; the LayerNorm critics keep a higher update-to-data ratio stable)
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 case $variant in
@@ -24,7 +26,9 @@ case $variant in
   ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
   ema-random-eps-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true" ;;
   ez-ln) extra="random_eps=0.1 random_hold=8 policy_ema=0.995 critic_layer_norm=true" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln or ez-ln" >&2; exit 2 ;;
+  utd2-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=32" ;;
+  utd4-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=64" ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln or utd4-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \
