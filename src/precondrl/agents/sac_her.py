@@ -116,9 +116,10 @@ class RandomActionMixin:
     Set ``random_eps``, ``random_hold`` and ``eps_rng`` (a seeded ``np.random.Generator``) on the
     model; all are saved with it, so a resumed run continues the same random stream. With
     ``random_hold`` = k > 1 a random action, once drawn, is held for a duration drawn uniformly from
-    1..k steps (no new draw while it lasts; it ends with the episode): temporally extended
-    epsilon-greedy (Dabney et al. 2021), so that random closing-and-lifting is a segment, not
-    k independent coin flips. k = 1 is the per-step draw, with the same random stream as before.
+    1..k steps (no new random action while it lasts; it ends with the episode): temporally
+    extended epsilon-greedy (Dabney et al. 2021, here with uniform instead of zeta durations), so
+    that random closing-and-lifting is a segment, not k independent coin flips. k = 1 is the
+    per-step draw, with the same random stream as before.
     """
 
     policy: Any
