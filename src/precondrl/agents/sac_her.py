@@ -139,17 +139,16 @@ class RandomActionMixin:
             self._hold_action = np.zeros_like(buffer_action)
         held = self._hold_left > 0
         pick = (self.eps_rng.random(n_envs) < self.random_eps) & ~held
-        if held.any():
-            buffer_action = np.where(held[:, None], self._hold_action, buffer_action)
-            self._hold_left = np.where(held, self._hold_left - 1, self._hold_left)
-        if pick.any():
+        if pick.any():  # a new segment starts: its action, and (k > 1) its length counting this step
             uniform = self.eps_rng.uniform(-1.0, 1.0, size=buffer_action.shape).astype(buffer_action.dtype)
-            if self.random_hold > 1:  # this step is the segment's first
+            self._hold_action = np.where(pick[:, None], uniform, self._hold_action)
+            if self.random_hold > 1:
                 duration = self.eps_rng.integers(1, self.random_hold + 1, size=n_envs)
-                self._hold_left = np.where(pick, duration - 1, self._hold_left)
-                self._hold_action = np.where(pick[:, None], uniform, self._hold_action)
-            buffer_action = np.where(pick[:, None], uniform, buffer_action)
-        if pick.any() or held.any():
+                self._hold_left = np.where(pick, duration, self._hold_left)
+        random = pick | held
+        if random.any():
+            buffer_action = np.where(random[:, None], self._hold_action, buffer_action)
+            self._hold_left = np.maximum(self._hold_left - 1, 0)
             action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
 
@@ -207,7 +206,7 @@ class LayerNormCriticPolicy(MultiInputPolicy):
 
         critic = super().make_critic(features_extractor)
         for idx, q_net in enumerate(critic.q_networks):
-            *hidden, out = q_net  # the last module is the Q output layer: no LayerNorm after it
+            *hidden, out = q_net.children()  # the last module is the Q output layer: no LayerNorm after it
             layers: list[nn.Module] = []
             for m in hidden:
                 layers += [m, nn.LayerNorm(m.out_features)] if isinstance(m, nn.Linear) else [m]
