@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from precondrl.core.errors import PrecondError
@@ -130,8 +131,6 @@ def _cmd_plot(a: argparse.Namespace) -> None:
     from precondrl.experiments.tables import collect_curves, plot_curves
 
     if a.env == "astoria-taxi":  # the street network with the agent's route beside the Dijkstra route
-        from pathlib import Path
-
         from precondrl.domains.astoria.plot import plot_route
 
         if a.run is None:
@@ -144,7 +143,7 @@ def _cmd_plot(a: argparse.Namespace) -> None:
     curves = collect_curves(a.env, a.results)
     if not curves:
         raise PrecondError(f"no learning curves for {a.env!r} under {a.results!r}: train with precondrl train first")
-    out = a.out or f"{a.results}/{a.env}/curves.png"
+    out = Path(a.out or f"{a.results}/{a.env}/curves.png")
     print(f"curves of {', '.join(sorted(curves))} drawn to {plot_curves(a.env, curves, out)}")
 
 

@@ -594,7 +594,11 @@ class HERReplay:
             raise GNNConfigError(f"bad sample args n_goals={n_goals}, her_ratio={her_ratio}, uniform_per_goal={uniform_per_goal}")
         lo, size, cap = self._oldest(), len(self), self.capacity
         swept = self.moves() if sweep else None
-        goals, nodes, slots, nxts, reach = [], [], [], [], []
+        goals: list[Any] = []
+        nodes: list[Any] = []
+        slots: list[Any] = []
+        nxts: list[Any] = []
+        reach: list[Any] = []
         n_rel = 0
         for _ in range(n_goals):
             t = lo + int(rng.integers(size))

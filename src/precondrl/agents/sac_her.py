@@ -172,7 +172,7 @@ class PolicyAverageMixin:
     _actor_weights: Callable[[], list[np.ndarray]]
     _set_actor_weights: Callable[[list[np.ndarray]], None]
 
-    def train(self, gradient_steps: int, batch_size: int) -> None:
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:  # SB3 SAC.train's signature
         super().train(gradient_steps, batch_size)  # type: ignore[misc]
         if self.policy_ema <= 0:
             return
@@ -248,7 +248,7 @@ class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeigh
     """SB3 SAC whose replay buffer stores the executed action (it can explore uniformly and average its actor)."""
 
 
-def sac_class(backend: str, threads: int = 1) -> type:
+def sac_class(backend: str, threads: int = 1) -> type[Any]:
     """The SAC class of a backend, with :class:`ExecutedActionMixin` applied.
 
     For ``sbx`` with ``threads == 1`` XLA is kept to one thread (as torch is), unless ``XLA_FLAGS``

@@ -65,7 +65,7 @@ class MaskablePPOAgent:
 
         class _Log(BaseCallback):
             def _on_rollout_end(inner) -> None:
-                eps = list(inner.model.ep_info_buffer)
+                eps = list(inner.model.ep_info_buffer or ())
                 row = {"global_step": int(inner.model.num_timesteps),
                        "success_recent": float(np.mean([e["r"] > 0 for e in eps])) if eps else float("nan"),
                        "return_recent": float(np.mean([e["r"] for e in eps])) if eps else float("nan")}

@@ -239,7 +239,7 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
         return SubgoalTargets(placed, make_targets(thresholds), achieved=lambda o: _o(o)[..., 0:3], within=target_within(thresholds))
 
     gym.register_envs(gymnasium_robotics)
-    kw = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    kw: dict[str, Any] = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
     env: gym.Env[Any, Any] = gym.make(ENV_ID, **kw)
     if placement == "raw":
         return env

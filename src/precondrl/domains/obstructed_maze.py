@@ -174,7 +174,9 @@ class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.Re
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
-        self.n_precond = int(space["precond"].shape[0]) if "precond" in space.spaces else 0
+        if not isinstance(space, gym.spaces.Dict):
+            raise TypeError(f"FlatObservation wraps a Dict observation space (MiniGrid's), got {space!r}")
+        self.n_precond = int(np.prod(space["precond"].shape or (0,))) if "precond" in space.spaces else 0
         self.base_dim = 7 * 7 * 20 + 4
         dim = self.base_dim + self.n_precond
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from precondrl.experiments.registry import get_domain
@@ -23,7 +24,7 @@ __all__ = ["overhead"]
 def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) -> tuple[
         tuple[float, float], list[int], set[int]]:
     """Step ``env``; reset with the next seed after an episode end (own ends, or the given ones)."""
-    nav = env.get_wrapper_attr("bn").navigation if ends is None else None
+    nav = env.get_wrapper_attr("bn").navigation if ends is None else ()
     env.reset(seed=seeds[0])
     k, executed, own_ends = 1, [], set()
     t0, w0 = time.process_time(), time.perf_counter()
@@ -51,6 +52,8 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     raw = dom.make_env("raw")
     se = Enforcer(dom.make_env("raw"), dom.make_bn())
     rng = np.random.default_rng(seed)
+    if not isinstance(se.action_space, gym.spaces.Discrete):
+        raise TypeError(f"overhead times discrete navigation spaces; {env_id!r} has {se.action_space!r}")
     n_nav = int(se.action_space.n)
     t_raw, t_se = [], []
     for r in range(repeats):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo",
     se = evaluate_run(run, episodes)
     rng = np.random.default_rng(0)
 
-    def random_policy(n: int) -> object:
+    def random_policy(n: int) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
         return lambda obs, masks: rng.integers(n, size=len(obs))
 
     raw = run_episodes(lambda: dom.make_env("baseline"), random_policy(7), episodes, EVAL_SEED, t_max=dom.t_max)
