@@ -17,6 +17,8 @@
 #                   action held 1-8 steps; about a third of the steps random, as at random_eps=0.3)
 #   utd2-ln, utd4-ln  ema-random-eps-ln with 2 or 4 gradient steps per env step (gradient_steps=32 or 64
 #                   every 16 env steps; the LayerNorm critics keep a higher update-to-data ratio stable)
+#   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
+#                   gradient_steps = 1): the throughput row's sample-efficiency check against sbx 16/16
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 case $variant in
@@ -28,7 +30,8 @@ case $variant in
   ez-ln) extra="random_eps=0.1 random_hold=8 policy_ema=0.995 critic_layer_norm=true" ;;
   utd2-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=32" ;;
   utd4-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=64" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln or utd4-ln" >&2; exit 2 ;;
+  sb3-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true backend=sb3 train_freq=1 gradient_steps=1" ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \
