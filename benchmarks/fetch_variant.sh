@@ -21,16 +21,17 @@
 #                   gradient_steps = 1): the throughput row's sample-efficiency check against sbx 16/16
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
+ln="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true"  # ema-random-eps-ln, the base of the later variants (later --set keys win)
 case $variant in
   hover) extra="--env-set hover=0.04" ;;
   random-eps) extra="random_eps=0.3" ;;
   ema) extra="policy_ema=0.995" ;;
   ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
-  ema-random-eps-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true" ;;
-  ez-ln) extra="random_eps=0.1 random_hold=8 policy_ema=0.995 critic_layer_norm=true" ;;
-  utd2-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=32" ;;
-  utd4-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true gradient_steps=64" ;;
-  sb3-ln) extra="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true backend=sb3 train_freq=1 gradient_steps=1" ;;
+  ema-random-eps-ln) extra=$ln ;;
+  ez-ln) extra="$ln random_eps=0.1 random_hold=8" ;;
+  utd2-ln) extra="$ln gradient_steps=32" ;;
+  utd4-ln) extra="$ln gradient_steps=64" ;;
+  sb3-ln) extra="$ln backend=sb3 train_freq=1 gradient_steps=1" ;;
   *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
