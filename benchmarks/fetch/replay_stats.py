@@ -1,5 +1,6 @@
 """What a Fetch run's replay buffer shows about exploration: per 100k steps, how often the cube moved,
-was lifted, or ended closer to the goal. Usage: python benchmarks/fetch/replay_stats.py RUN_DIR [WINDOW]
+was lifted, ended closer to the goal, and how often it was solved (training episodes, exploration on)
+for goals on the table and in the air. Usage: python benchmarks/fetch/replay_stats.py RUN_DIR [WINDOW]
 (WINDOW: env steps per row, default 100000).
 
 Reads RUN_DIR/replay_buffer.pkl (the env's own achieved/desired goals, so use it on runs whose
@@ -20,8 +21,11 @@ dg = dg[: ep * 50].reshape(ep, 50, 3)
 disp = np.linalg.norm(ag - ag[:, :1], axis=-1).max(axis=1)
 lift = (ag[..., 2] - ag[:, :1, 2]).max(1)
 closer = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1) < np.linalg.norm(ag[:, 0] - dg[:, 0], axis=-1) - 0.02
+solved = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1) < 0.05  # the env's is_success at the last step
+air = dg[:, -1, 2] > ag[:, 0, 2] + 1e-3  # half of v4's goals float 0-45 cm above the cube's resting height
 per = int(sys.argv[2]) // 50 if len(sys.argv) > 2 else 2000  # episodes per row
 for a in range(0, ep, per):
     s = slice(a, a + per)
     print(f"steps {a * 50 // 1000}k-{(a + per) * 50 // 1000}k: cube moved >5cm {100 * (disp[s] > 0.05).mean():.1f}%, "
-          f"lifted >2cm {100 * (lift[s] > 0.02).mean():.1f}%, ended >2cm closer to goal {100 * closer[s].mean():.1f}%")
+          f"lifted >2cm {100 * (lift[s] > 0.02).mean():.1f}%, ended >2cm closer to goal {100 * closer[s].mean():.1f}%, "
+          f"solved: table goals {100 * solved[s][~air[s]].mean():.1f}%, air goals {100 * solved[s][air[s]].mean():.1f}%")

@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip("gymnasium_robotics")
 
-from precondrl.agents.sac_her import SACHERAgent, SACHERConfig  # noqa: E402
+from precondrl.agents.sac_her import SACHERAgent, SACHERConfig, evaluate_success  # noqa: E402
 from precondrl.core.errors import CheckpointError  # noqa: E402
 from precondrl.domains.fetch import make_env  # noqa: E402
 
@@ -27,6 +27,8 @@ def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
     buf = agent.model.replay_buffer
     assert buf.actions.shape[-1] == 3  # the buffer holds the policy's own 3-D actions
     assert (tmp_path / "run" / "checkpoint.zip").exists()
+    ev = evaluate_success(agent.model, lambda: make_env("se"), 3, seed=5)
+    assert len(ev["success"]) == 3 and set(ev["success"]) <= {0, 1} and ev["success_rate"] == np.mean(ev["success"])
     resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 400, "backend": backend}))
     resumed.learn(tmp_path / "run", resume=True)
     assert resumed.model.num_timesteps == 400

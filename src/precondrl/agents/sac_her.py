@@ -270,6 +270,8 @@ def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], epis
                      deterministic: bool = True, obs_norm: Any = None, averaged: bool = True) -> dict[str, Any]:
     """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts.
 
+    ``success`` lists the episodes' outcomes in seed order (episode k ran on ``seed + k``).
+
     ``obs_norm``: the training ``VecNormalize`` (if any); its frozen statistics normalise what the model sees.
     ``averaged``: act with the model's averaged actor (:class:`PolicyAverageMixin`) when it keeps one.
     """
@@ -303,7 +305,8 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
         for key, v in info.get("precond", {}).get("episode", {}).items():
             counts[key] = counts.get(key, 0) + int(v)
     env.close()
-    return {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts}
+    return {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts,
+            "success": [int(x) for x in successes]}
 
 
 class _EvalCallback(BaseCallback):
