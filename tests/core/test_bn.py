@@ -110,8 +110,22 @@ def test_mask_and_explain():
     assert bn.explain(2, obs).legal and "navigation" in str(bn.explain(0, obs))
     with pytest.raises(InvalidActionError, match="out of range"):
         bn.explain(9, obs)
-    with pytest.raises(InvalidActionError):
+    with pytest.raises(InvalidActionError, match="not an integer action id"):
         bn.check_action(1.5)
+    with pytest.raises(InvalidActionError, match="not an integer action id"):
+        bn.check_action("1")
+
+
+def test_explain_sees_latches_through_a_tracker_without_advancing_it():
+    bn = key_door_bn()
+    tracker = bn.new_tracker()
+    bn.evaluate(np.array([0, 1, 0], np.float32), tracker=tracker)  # the key was held once: key_held latches
+    later = np.array([0, 0, 0], np.float32)
+    assert bn.explain(0, later).active_subgoal == "key_held"  # a bare observation knows no history
+    assert bn.explain(0, later, tracker=tracker).active_subgoal == "door_opened"
+    before = tracker.latched.copy()
+    bn.explain(0, np.array([0, 1, 1], np.float32), tracker=tracker)
+    assert (tracker.latched == before).all()
 
 
 def test_to_dot_and_render(tmp_path):

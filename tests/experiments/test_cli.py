@@ -129,3 +129,38 @@ def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
     assert main(["plot", "astoria-taxi", "--run", str(run), "--out", str(tmp_path / "r.png")]) == 0
     assert (tmp_path / "r.png").stat().st_size > 1000
     assert main(["train", "astoria-taxi", "--placement", "greedy", "--out", str(tmp_path / "g"), "--no-progress"]) == 2
+
+
+FETCH_TINY = ["--set", "learning_starts=100", "batch_size=32", "net_arch=[32, 32]", "buffer_size=2000",
+              "eval_every=200", "eval_episodes=1", "checkpoint_every=1000000000"]
+
+
+def test_fetch_sl_resumes_its_head_and_its_metrics(tmp_path, capsys):
+    pytest.importorskip("gymnasium_robotics")
+    import torch
+
+    out = tmp_path / "sl"
+    args = ["train", "fetch-pick-place", "--placement", "sl_targets", "--seed", "0", "--out", str(out), "--no-progress"]
+    assert main([*args, "--steps", "300", *FETCH_TINY]) == 0
+    first = torch.load(out / "sl_learner.pt", weights_only=False)
+    assert first["n"] == 300  # one BN label per env step
+    config = json.loads((out / "config.json").read_text())  # as if a 400-step run had stopped at 300
+    config["steps"] = config["agent_config"]["total_steps"] = 400
+    (out / "config.json").write_text(json.dumps(config))
+    assert main([*args, "--resume"]) == 0
+    second = torch.load(out / "sl_learner.pt", weights_only=False)
+    assert second["n"] == 400  # online learning went on from the saved memory, not from a fresh head
+    assert np.array_equal(second["x"][:300], first["x"])
+    steps = [json.loads(line)["global_step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(set(steps))  # no row logged twice across the resume
+    (out / "replay_buffer.pkl").unlink()
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 2
+    assert "replay_buffer.pkl" in capsys.readouterr().err
+
+
+def test_fetch_sl_refuses_several_training_envs(tmp_path, capsys):
+    pytest.importorskip("gymnasium_robotics")
+    assert main(["train", "fetch-pick-place", "--placement", "sl", "--steps", "300", "--out", str(tmp_path / "x"),
+                 "--no-progress", *FETCH_TINY, "n_envs=2"]) == 2
+    assert "n_envs=1" in capsys.readouterr().err

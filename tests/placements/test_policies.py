@@ -28,6 +28,8 @@ def test_callable_policies_run_under_sv():
     env = Observer(KeyDoorLine(), key_door_bn())
     env.reset(seed=0)
     assert with_mask(None, env.action_masks()) == 1
+    optional = as_policy(lambda obs, deterministic=True: 0 if deterministic is True else 1)  # no mask slot
+    assert optional(None, env.action_masks()) == 0
 
 
 def test_sb3_models_and_maskable_ppo():

@@ -222,3 +222,27 @@ def test_sv_on_block_mode_fires_only_in_place_of_a_blocked_proposal():
     assert e.kind == "autofired" and e.blocked == ("toggle_door",) and raw.received[-1] == PICKUP
     with pytest.raises(ValueError, match="on_block"):
         Verifier(KeyDoorLine(), key_door_bn(), autofire="sometimes")
+
+
+def test_wrappers_record_their_own_arguments_by_reference(tmp_path):
+    # gym.make(env.spec) must rebuild the same placement (e.g. SV without auto-firing stays that way),
+    # and a user's tracer holding an open file must not be deep-copied
+    bn = PreconditionBN(n_actions=2, states=[State("x", lambda o: o[..., 0])],
+                        predicates=[Predicate("right", ("x",), lambda x: x > 0)],
+                        structural=[StructuralAction("push", 1, "right")], navigation=(0,), noop_action=0)
+
+    class FileTracer:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def record(self, event):
+            self.fh.write(event.kind + "\n")
+
+    with open(tmp_path / "t.txt", "w") as fh:
+        tracer = FileTracer(fh)
+        sv = Verifier(gym.make("CartPole-v1"), bn, autofire=False, tracer=tracer)
+        se = Enforcer(gym.make("CartPole-v1"), bn, on_ambiguous="skip", tracer=tracer)
+        remade_sv, remade_se = gym.make(sv.spec), gym.make(se.spec)
+    assert isinstance(remade_sv, Verifier) and remade_sv._gate.autofire is False
+    assert isinstance(remade_se, Enforcer) and remade_se._gate.on_ambiguous == "skip"
+    assert remade_sv.tracer is tracer and remade_sv.bn is bn

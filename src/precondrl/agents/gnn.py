@@ -76,6 +76,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from precondrl.agents.runio import atomic_write
 from precondrl.core.errors import PrecondError
 
 __all__ = [
@@ -769,12 +770,6 @@ class GNNHERConfig:
             raise GNNConfigError("lr and cost_unit must be > 0")
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 class GNNHERTrainer:
     """Train the GNN + HER navigation policy under a placement (see the module docstring).
 
@@ -1069,7 +1064,7 @@ class GNNHERTrainer:
                 raise GNNConfigError("no run_dir: pass a path to save()")
             path = self.run_dir / CHECKPOINT
         p = Path(path)
-        _atomic_torch_save(self.state_dict(), p)
+        atomic_write(p, lambda tmp: torch.save(self.state_dict(), tmp))
         return p
 
     _RELEVANT = ("placement", "graph", "arch", "hidden", "iterations", "grad_iterations", "cost_unit", "buffer_size",

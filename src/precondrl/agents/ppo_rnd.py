@@ -23,7 +23,6 @@ learner updates on rollout k (see :class:`_AsyncRollouts`).
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -37,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from precondrl.agents.runio import atomic_write, truncate_metrics
 from precondrl.core.bn import PreconditionBN
 from precondrl.core.errors import CheckpointError, EmptyMaskError
 from precondrl.core.trace import EVENT_KINDS
@@ -259,9 +259,7 @@ class PPORND:
     def save(self, path: str | Path) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, path)  # atomic: an interruption never leaves half a checkpoint
+        atomic_write(path, lambda tmp: torch.save(self.state_dict(), tmp))
 
     def load(self, path: str | Path) -> None:
         path = Path(path)
@@ -294,7 +292,7 @@ class PPORND:
             if ckpt is None:
                 raise CheckpointError("resume needs a run directory")
             self.load(ckpt)
-            _truncate_metrics(run / "metrics.jsonl", self.global_step)  # type: ignore[operator]
+            truncate_metrics(run / "metrics.jsonl", self.global_step)  # type: ignore[operator]
         n, T = cfg.n_envs, cfg.n_steps
         batch = n * T
         n_updates = max(1, cfg.total_steps // batch)
@@ -594,15 +592,6 @@ def _rollout_worker(agent: PPORND, net: ActorCritic, bufs: list[_Rollout], env_s
     finally:
         if collector is not None:
             collector.close()
-
-
-def _truncate_metrics(path: Path, global_step: int) -> None:
-    """Drop metric rows logged after the checkpoint a run resumes from (they will be trained again)."""
-    if not path.exists():
-        return
-    keep = [line for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line).get("global_step", 0) <= global_step]
-    path.write_text("".join(line + "\n" for line in keep))
 
 
 def _gae(rew: np.ndarray, val: np.ndarray, last_val: np.ndarray, done: np.ndarray, gamma: float, lam: float) -> np.ndarray:

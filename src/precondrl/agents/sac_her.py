@@ -49,6 +49,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.sac.policies import MultiInputPolicy
 
+from precondrl.agents.runio import atomic_write, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
 __all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin", "SACHERAgent",
@@ -376,6 +377,7 @@ class SACHERAgent:
         self.run: Path | None = None
         self.model: Any = None
         self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
+        self.on_resume: Callable[[Path], None] | None = None  # e.g. restore the SL head
 
     @property
     def venv(self) -> Any:
@@ -412,11 +414,14 @@ class SACHERAgent:
         return model
 
     def save_checkpoint(self) -> None:
-        assert self.run is not None
-        self.model.save(self.run / "checkpoint.zip")
-        self.model.save_replay_buffer(self.run / "replay_buffer.pkl")
+        """Write the model, its replay buffer (and normaliser, and ``on_save``'s files), each atomically."""
+        if self.run is None:
+            raise CheckpointError("save_checkpoint needs a run directory: pass one to learn()")
+        atomic_write(self.run / "checkpoint.zip", self.model.save)
+        atomic_write(self.run / "replay_buffer.pkl", self.model.save_replay_buffer)
         if self.obs_norm is not None:
-            self.obs_norm.save(str(self.run / "vecnormalize.pkl"))
+            obs_norm = self.obs_norm
+            atomic_write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
         if self.on_save is not None:
             self.on_save(self.run)
 
@@ -426,6 +431,9 @@ class SACHERAgent:
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
         if self.obs_norm is not None:
             self._load_obs_norm(path.parent / "vecnormalize.pkl")
+        import torch
+
+        torch.set_num_threads(self.cfg.torch_threads)
         try:
             self.model = sac_class(self.cfg.backend, self.cfg.torch_threads).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
@@ -448,8 +456,16 @@ class SACHERAgent:
                 raise CheckpointError("resume needs a run directory")
             self.load(self.run / "checkpoint.zip")
             buf = self.run / "replay_buffer.pkl"
-            if buf.exists():
+            if not buf.exists():
+                raise CheckpointError(f"{str(buf)!r} is missing: an off-policy run resumes with its replay buffer; "
+                                      "restore it or train from scratch without --resume")
+            try:
                 self.model.load_replay_buffer(buf)
+            except Exception as e:  # noqa: BLE001
+                raise CheckpointError(f"replay buffer {str(buf)!r} is corrupt: {e}") from e
+            if self.on_resume is not None:
+                self.on_resume(self.run)
+            truncate_metrics(self.run / "metrics.jsonl", int(self.model.num_timesteps))
         else:
             self.model = self._new_model()
         rows: list[dict[str, Any]] = []

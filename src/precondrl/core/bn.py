@@ -24,6 +24,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import difflib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -621,15 +622,23 @@ class PreconditionBN:
         return self.evaluate(obs, env=env, tracker=tracker).action_mask
 
     # ---------------------------------------------------------------- explanation
-    def explain(self, action: int, obs: Any | Evaluation, *, env: Any = None) -> Explanation:
+    def explain(self, action: int, obs: Any | Evaluation, *, env: Any = None,
+                tracker: SubgoalTracker | None = None) -> Explanation:
         """Which parents held and why ``action`` is legal or not.
+
+        Latched subgoals need the episode's history: pass the wrapper's evaluation
+        (``bn.explain(a, env.get_wrapper_attr("evaluation"))``) or a ``tracker`` that has seen the
+        episode (it is not advanced); from a bare observation, latches count as unmet.
 
         Example:
             ``print(bn.explain(5, obs))`` ->
             ``action 5 is ILLEGAL ... toggle_door: 'front_is_locked_door & carrying_key' is false because ...``
         """
         self.check_action(action)
-        ev = obs if isinstance(obs, Evaluation) else self.evaluate(obs, env=env)
+        if isinstance(obs, Evaluation):
+            ev = obs
+        else:
+            ev = self.evaluate(obs, env=env, tracker=copy.deepcopy(tracker) if tracker is not None else None)
         kind = self.kind_of(action)
         values = ev.values()
         rules = tuple(

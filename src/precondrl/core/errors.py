@@ -59,6 +59,8 @@ def check_discrete_action(action: object, n: int, what: str = "action", hint: st
         a = int(action)  # type: ignore[call-overload]
     except (TypeError, ValueError):
         raise InvalidActionError(f"{what} {action!r} is not an integer action id{hint}") from None
-    if a != action or not 0 <= a < n:
+    if isinstance(action, str) or a != action:  # int("1") and int(2.5) succeed, but neither is an id
+        raise InvalidActionError(f"{what} {action!r} is not an integer action id (valid ids are 0..{n - 1}){hint}")
+    if not 0 <= a < n:
         raise InvalidActionError(f"{what} {action!r} is out of range: valid ids are 0..{n - 1}{hint}")
     return a

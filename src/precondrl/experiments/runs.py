@@ -16,13 +16,15 @@ from collections.abc import Callable
 from dataclasses import asdict
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from precondrl.core.errors import CheckpointError, PrecondError
 from precondrl.core.trace import EVENT_KINDS, JsonlTracer
 from precondrl.experiments.registry import PLACEMENTS, get_domain
+
+T = TypeVar("T")
 
 __all__ = ["EVAL_SEED", "evaluate_run", "load_agent", "run_episodes", "train"]
 
@@ -77,11 +79,25 @@ def _gnn_trainer(run: Path, config: dict[str, Any]) -> Any:
     return GNNHERTrainer(cfg, run_dir=run / "agent")
 
 
+def _wrapper(env: Any, cls: type[T]) -> T:
+    """The ``cls`` layer of a wrapper stack."""
+    import gymnasium as gym
+
+    layer = env
+    while not isinstance(layer, cls):
+        if not isinstance(layer, gym.Wrapper):
+            raise PrecondError(f"no {cls.__name__} in the wrapper stack of {env}")
+        layer = layer.env
+    return layer
+
+
 def _build_sac(config: dict[str, Any]) -> Any:
     """SAC+HER for a compound-action domain; SL's head lives in the training env and is saved beside."""
     import torch
 
+    from precondrl.agents.runio import atomic_write
     from precondrl.agents.sac_her import SACHERAgent, SACHERConfig
+    from precondrl.placements.compound_learner import CompoundLearner
 
     dom = get_domain(config["env_id"])
     cfg = SACHERConfig(**{**config["agent_config"], "net_arch": tuple(config["agent_config"]["net_arch"])})
@@ -90,9 +106,25 @@ def _build_sac(config: dict[str, Any]) -> Any:
     kw = dom.env_kwargs(config.get("env_config"))
     agent = SACHERAgent(lambda: dom.make_env(placement, seed=seed, **kw), cfg)
     if placement in SL_PLACEMENTS:
-        head = agent.envs.envs[0].get_wrapper_attr("head")
+        if cfg.n_envs != 1:
+            raise PrecondError(f"SL on {config['env_id']} trains one P_psi inside its training env; "
+                               f"n_envs={cfg.n_envs} would train {cfg.n_envs} heads and keep one: use n_envs=1")
+        learner = _wrapper(agent.envs.envs[0], CompoundLearner)
+        head = learner.head
         agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False, **kw)
-        agent.on_save = lambda run: torch.save(head.state_dict(), run / "sl_head.pt")
+
+        def save_head(run: Path) -> None:  # sl_head.pt for evaluation, sl_learner.pt to resume online learning
+            atomic_write(run / "sl_head.pt", lambda tmp: torch.save(head.state_dict(), tmp))
+            atomic_write(run / "sl_learner.pt", lambda tmp: torch.save(learner.state_dict(), tmp))
+
+        def resume_head(run: Path) -> None:
+            path = run / "sl_learner.pt"
+            if not path.exists():
+                raise CheckpointError(f"{str(path)!r} is missing: an SL run resumes with its P_psi; "
+                                      "train from scratch without --resume")
+            learner.load_state_dict(torch.load(path, weights_only=False))
+
+        agent.on_save, agent.on_resume = save_head, resume_head
     if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
         agent.eval_env_fns["sv"] = lambda: dom.make_env("sv", **kw)
     return agent

@@ -123,7 +123,8 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
                  tracer: Tracer | None = None) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, slot=slot, tracer=tracer)
+        # references, not copies; subclasses record their own arguments first (the first record wins)
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, slot=slot, tracer=tracer, _disable_deepcopy=True)
         gym.Wrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
@@ -232,7 +233,6 @@ class CompoundEnforcer(CompoundObserver):
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
                  tracer: Tracer | None = None) -> None:
         super().__init__(env, bn, slot, tracer=tracer)
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, slot=slot, tracer=tracer)
         space = env.action_space
         keep = [i for i in range(self._full_dim) if i != slot.index]
         self._keep = np.array(keep)

@@ -43,6 +43,9 @@ class CompoundLearner(CompoundEnforcer):
                  explore: bool = True, head: Any = None, training: bool = True) -> None:
         import torch
 
+        gym.utils.RecordConstructorArgs.__init__(
+            self, bn=bn, slot=slot, tracer=tracer, seed=seed, train_every=train_every, batch=batch, memory=memory,
+            lr=lr, explore=explore, head=head, training=training, _disable_deepcopy=True)
         super().__init__(env, bn, slot, tracer=tracer)
         gen = torch.Generator().manual_seed(seed)
         if head is None:
@@ -102,8 +105,22 @@ class CompoundLearner(CompoundEnforcer):
         self.losses.append(float(loss.detach()))
 
     def state_dict(self) -> dict[str, Any]:
-        return {"head": self.head.state_dict(), "opt": self._opt.state_dict()}
+        """Everything online learning continues from: head, optimiser, label memory and both RNGs."""
+        n = min(self._n, self.memory)
+        return {"head": self.head.state_dict(), "opt": self._opt.state_dict(), "n": self._n,
+                "x": self._x[:n].copy(), "y": self._y[:n].copy(), "rng": self._rng.bit_generator.state,
+                "gen": self._gen.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output (a state with only ``head`` and ``opt`` restores those)."""
         self.head.load_state_dict(state["head"])
         self._opt.load_state_dict(state["opt"])
+        if "n" in state:
+            x, y = np.asarray(state["x"]), np.asarray(state["y"])
+            if x.shape[1:] != self._x.shape[1:] or len(x) > self.memory:
+                raise ValueError(f"label memory of shape {x.shape} does not fit this learner "
+                                 f"(memory {self.memory}, feature_dim {self._x.shape[1]})")
+            self._x[: len(x)], self._y[: len(y)] = x, y
+            self._n = int(state["n"])
+            self._rng.bit_generator.state = state["rng"]
+            self._gen.set_state(state["gen"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 from precondrl.core.bn import Evaluation, PreconditionBN
+from precondrl.core.errors import BNValidationError
 
 __all__ = ["Decision", "Gate"]
 
@@ -84,7 +85,9 @@ class Gate:
             return Decision(bn.structural[cand[0]].action, "autofired", (names[cand[0]],), True, blocked)
         if blocked:
             noop = bn.noop_action
-            assert noop is not None  # checked by the SV/SE constructors
+            if noop is None:  # Verifier checks this at construction; a Gate used directly learns it here
+                raise BNValidationError(f"blocking {blocked} needs a no-op to execute instead, but BN {bn.name!r} "
+                                        "declares no noop_action; pass noop_action= to PreconditionBN")
             return Decision(noop, "blocked", blocked, None, blocked)
         if cand:
             return Decision(proposed, "ambiguous", tuple(names[i] for i in cand), None)

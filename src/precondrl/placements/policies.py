@@ -50,8 +50,9 @@ def as_policy(obj: Any, *, deterministic: bool = True) -> Policy:
 
         return agent
     if callable(obj):
-        try:
-            n = len(inspect.signature(obj).parameters)
+        try:  # a second *required* positional parameter receives the mask; `f(obs, deterministic=True)` does not
+            params = inspect.signature(obj).parameters.values()
+            n = sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is p.empty for p in params)
         except (TypeError, ValueError):
             n = 1
         return obj if n >= 2 else (lambda obs, mask: obj(obs))

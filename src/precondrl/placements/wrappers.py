@@ -50,7 +50,9 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
     placement = "observe"
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer)
+        # references, not copies: the BN and the tracer are shared objects (the first record wins,
+        # so subclasses record their own arguments before calling this)
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, _disable_deepcopy=True)
         gym.Wrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Discrete) or int(space.n) != bn.n_actions:
@@ -204,8 +206,8 @@ class Verifier(Observer):
                 f"SV on a single-action env replaces a blocked structural action by a no-op, but BN {bn.name!r} "
                 "declares no noop_action; pass noop_action= to PreconditionBN"
             )
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire, _disable_deepcopy=True)
         super().__init__(env, bn, tracer=tracer)
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire)
         self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire)
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
@@ -232,8 +234,9 @@ class Enforcer(Observer):
         tracer: Tracer | None = None,
         on_ambiguous: Literal["skip", "first"] = "first",
     ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, on_ambiguous=on_ambiguous,
+                                                 _disable_deepcopy=True)
         super().__init__(env, bn, tracer=tracer)
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, on_ambiguous=on_ambiguous)
         self._gate = Gate(bn, on_ambiguous=on_ambiguous)
         self._nav = bn.navigation
         self._nav_lut = dict(enumerate(self._nav))
