@@ -20,8 +20,9 @@ ag = ag[: ep * 50].reshape(ep, 50, 3)
 dg = dg[: ep * 50].reshape(ep, 50, 3)
 disp = np.linalg.norm(ag - ag[:, :1], axis=-1).max(axis=1)
 lift = (ag[..., 2] - ag[:, :1, 2]).max(1)
-closer = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1) < np.linalg.norm(ag[:, 0] - dg[:, 0], axis=-1) - 0.02
-solved = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1) < 0.05  # the env's is_success at the last step
+final = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1)
+closer = final < np.linalg.norm(ag[:, 0] - dg[:, 0], axis=-1) - 0.02
+solved = final < 0.05  # the env's is_success at the last step
 air = dg[:, -1, 2] > ag[:, 0, 2] + 1e-3  # half of v4's goals float 0-45 cm above the cube's resting height
 per = int(sys.argv[2]) // 50 if len(sys.argv) > 2 else 2000  # episodes per row
 for a in range(0, ep, per):

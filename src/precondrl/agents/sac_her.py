@@ -252,9 +252,13 @@ class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeigh
 def sac_class(backend: str, threads: int = 1) -> type[Any]:
     """The SAC class of a backend, with :class:`ExecutedActionMixin` applied.
 
-    For ``sbx`` with ``threads == 1`` XLA is kept to one thread (as torch is), unless ``XLA_FLAGS``
-    is already set; this only takes effect if JAX has not been initialised yet in the process.
+    Sets torch's thread count to ``threads``. For ``sbx`` with ``threads == 1`` XLA is kept to one
+    thread too, unless ``XLA_FLAGS`` is already set; this only takes effect if JAX has not been
+    initialised yet in the process.
     """
+    import torch
+
+    torch.set_num_threads(threads)
     if backend == "sb3":
         return ExecutedActionSAC
     if threads == 1:
@@ -385,11 +389,9 @@ class SACHERAgent:
         return self.envs if self.obs_norm is None else self.obs_norm
 
     def _new_model(self) -> Any:
-        import torch
         from stable_baselines3 import HerReplayBuffer
 
         cfg = self.cfg
-        torch.set_num_threads(cfg.torch_threads)
         policy: Any = "MultiInputPolicy"
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         if cfg.critic_layer_norm:  # sbx has the option; SB3's torch critic gets it from a make_critic hook
@@ -431,9 +433,6 @@ class SACHERAgent:
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
         if self.obs_norm is not None:
             self._load_obs_norm(path.parent / "vecnormalize.pkl")
-        import torch
-
-        torch.set_num_threads(self.cfg.torch_threads)
         try:
             self.model = sac_class(self.cfg.backend, self.cfg.torch_threads).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
