@@ -17,6 +17,9 @@
 #                   action held 1-8 steps; about a third of the steps random, as at random_eps=0.3)
 #   utd2-ln, utd4-ln  ema-random-eps-ln with 2 or 4 gradient steps per env step (gradient_steps=32 or 64
 #                   every 16 env steps; the LayerNorm critics keep a higher update-to-data ratio stable)
+#   deep-utd2-ln    utd2-ln with three hidden layers, net_arch=[256,256,256] (HER baselines' depth)
+#   tqc-deep-utd2-ln  deep-utd2-ln on TQC (truncated quantile critics, 25 quantiles x 2 critics, top 2 per
+#                   critic dropped; the zoo's Fetch algorithm) instead of SAC
 #   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
 #                   gradient_steps = 1): the throughput row's sample-efficiency check against sbx 16/16
 set -euo pipefail
@@ -31,8 +34,10 @@ case $variant in
   ez-ln) extra="$ln random_eps=0.1 random_hold=8" ;;
   utd2-ln) extra="$ln gradient_steps=32" ;;
   utd4-ln) extra="$ln gradient_steps=64" ;;
+  deep-utd2-ln) extra="$ln gradient_steps=32 net_arch=[256,256,256]" ;;
+  tqc-deep-utd2-ln) extra="$ln gradient_steps=32 net_arch=[256,256,256] algo=tqc" ;;
   sb3-ln) extra="$ln backend=sb3 train_freq=1 gradient_steps=1" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln or sb3-ln" >&2; exit 2 ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \

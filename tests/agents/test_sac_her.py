@@ -55,6 +55,23 @@ def test_unknown_backend_is_refused():
         SACHERConfig(random_hold=0)
     with pytest.raises(ValueError, match="policy_ema"):
         SACHERConfig(policy_ema=1.0)
+    with pytest.raises(ValueError, match="algo"):
+        SACHERConfig(algo="ddpg")
+    with pytest.raises(ValueError, match="backend='sbx'"):
+        SACHERConfig(algo="tqc", backend="sb3", critic_layer_norm=True)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_tqc_keeps_the_executed_action_and_resumes_as_tqc(tmp_path, backend):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend, "algo": "tqc"})
+    agent = SACHERAgent(lambda: make_env("sv"), cfg)
+    agent.learn(tmp_path / "run")
+    assert "TQC" in type(agent.model).__name__
+    buf = agent.model.replay_buffer
+    assert set(np.round(buf.actions[:buf.pos, 0, 3], 3)) <= {-1.0, 1.0}  # the verifier's gripper, not a sampled one
+    resumed = SACHERAgent(lambda: make_env("sv"), SACHERConfig(**{**cfg.__dict__, "total_steps": 200}))
+    resumed.learn(tmp_path / "run", resume=True)
+    assert "TQC" in type(resumed.model).__name__ and resumed.model.num_timesteps == 200
 
 
 def _layer_norms(model):

@@ -28,6 +28,8 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   then also records the live actor's success (``success_eval_raw``). Why: a Fetch policy at lr 1e-3
   can swing between 10 % and 99 % success from one 16-step update burst to the next, and a single
   final snapshot is a lottery.
+* ``algo="tqc"`` swaps SAC for TQC (truncated quantile critics; sbx's or sb3-contrib's) behind
+  the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -84,10 +86,16 @@ class SACHERConfig:
     random_hold: int = 1  # a random action is held for 1..random_hold steps (uniform; 1: a fresh draw per step)
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
+    algo: str = "sac"  # "sac", or "tqc": SAC with truncated quantile critics (Kuznetsov et al. 2020; the zoo's Fetch agent)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
             raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
+        if self.algo not in ("sac", "tqc"):
+            raise ValueError(f"algo must be 'sac' or 'tqc', got {self.algo!r}")
+        if self.algo == "tqc" and self.backend == "sb3" and self.critic_layer_norm:
+            raise ValueError("critic_layer_norm with algo='tqc' needs backend='sbx' (sb3-contrib's TQC critic has no "
+                             "LayerNorm option); set backend='sbx' or critic_layer_norm=false")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
         if not isinstance(self.random_hold, int) or self.random_hold < 1:
@@ -249,8 +257,8 @@ class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeigh
     """SB3 SAC whose replay buffer stores the executed action (it can explore uniformly and average its actor)."""
 
 
-def sac_class(backend: str, threads: int = 1) -> type[Any]:
-    """The SAC class of a backend, with :class:`ExecutedActionMixin` applied.
+def sac_class(backend: str, threads: int = 1, algo: str = "sac") -> type[Any]:
+    """The SAC (or TQC) class of a backend, with :class:`ExecutedActionMixin` applied.
 
     Sets torch's thread count to ``threads``. For ``sbx`` with ``threads == 1`` XLA is kept to one
     thread too, unless ``XLA_FLAGS`` is already set; this only takes effect if JAX has not been
@@ -260,15 +268,21 @@ def sac_class(backend: str, threads: int = 1) -> type[Any]:
 
     torch.set_num_threads(threads)
     if backend == "sb3":
-        return ExecutedActionSAC
+        if algo == "sac":
+            return ExecutedActionSAC
+        from sb3_contrib import TQC
+
+        return type("ExecutedActionTQC", (ExecutedActionMixin, RandomActionMixin, _TorchActorWeights,
+                                          PolicyAverageMixin, TQC), {})
     if threads == 1:
         os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     try:
         import sbx
     except ImportError as e:
         raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
-    return type("ExecutedActionSBXSAC",
-                (ExecutedActionMixin, RandomActionMixin, _JaxActorWeights, PolicyAverageMixin, sbx.SAC), {})
+    base = sbx.TQC if algo == "tqc" else sbx.SAC
+    return type(f"ExecutedActionSBX{base.__name__}",
+                (ExecutedActionMixin, RandomActionMixin, _JaxActorWeights, PolicyAverageMixin, base), {})
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
@@ -399,7 +413,7 @@ class SACHERAgent:
                 policy_kwargs["layer_norm"] = True
             else:
                 policy = LayerNormCriticPolicy
-        model = sac_class(cfg.backend, cfg.torch_threads)(
+        model = sac_class(cfg.backend, cfg.torch_threads, cfg.algo)(
             policy, self.venv, replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
             # a buffer larger than the run never fills: don't allocate (and checkpoint) the empty part
@@ -434,7 +448,7 @@ class SACHERAgent:
         if self.obs_norm is not None:
             self._load_obs_norm(path.parent / "vecnormalize.pkl")
         try:
-            self.model = sac_class(self.cfg.backend, self.cfg.torch_threads).load(path, env=self.venv)
+            self.model = sac_class(self.cfg.backend, self.cfg.torch_threads, self.cfg.algo).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
 
