@@ -68,7 +68,8 @@ def test_tqc_keeps_the_executed_action_and_resumes_as_tqc(tmp_path, backend):
     agent.learn(tmp_path / "run")
     assert "TQC" in type(agent.model).__name__
     buf = agent.model.replay_buffer
-    assert set(np.round(buf.actions[:buf.pos, 0, 3], 3)) <= {-1.0, 1.0}  # the verifier's gripper, not a sampled one
+    n = buf.buffer_size if buf.full else buf.pos
+    assert n >= 150 and set(np.round(buf.actions[:n, 0, 3], 3)) <= {-1.0, 1.0}  # the verifier's gripper, never sampled
     resumed = SACHERAgent(lambda: make_env("sv"), SACHERConfig(**{**cfg.__dict__, "total_steps": 200}))
     resumed.learn(tmp_path / "run", resume=True)
     assert "TQC" in type(resumed.model).__name__ and resumed.model.num_timesteps == 200

@@ -270,8 +270,10 @@ def sac_class(backend: str, threads: int = 1, algo: str = "sac") -> type[Any]:
     if backend == "sb3":
         if algo == "sac":
             return ExecutedActionSAC
-        from sb3_contrib import TQC
-
+        try:
+            from sb3_contrib import TQC
+        except ImportError as e:
+            raise ImportError("algo='tqc' on backend='sb3' needs sb3-contrib: pip install 'precondrl[train]'") from e
         return type("ExecutedActionTQC", (ExecutedActionMixin, RandomActionMixin, _TorchActorWeights,
                                           PolicyAverageMixin, TQC), {})
     if threads == 1:
