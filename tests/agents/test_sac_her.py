@@ -34,10 +34,11 @@ def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
     assert resumed.model.num_timesteps == 400
 
 
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_replay_buffer_stores_the_executed_gripper_value(backend):
+def test_replay_buffer_stores_the_executed_gripper_value(backend, algo):
     # a 4-D policy whose gripper the verifier overrides during training: the buffer must hold what ran
-    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend})
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend, "algo": algo})
     agent = SACHERAgent(lambda: make_env("sv"), cfg)
     agent.learn()
     buf = agent.model.replay_buffer
@@ -62,14 +63,11 @@ def test_unknown_backend_is_refused():
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_tqc_keeps_the_executed_action_and_resumes_as_tqc(tmp_path, backend):
+def test_tqc_resumes_as_tqc(tmp_path, backend):  # its executed actions: test_replay_buffer_stores_the_executed_...
     cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend, "algo": "tqc"})
     agent = SACHERAgent(lambda: make_env("sv"), cfg)
     agent.learn(tmp_path / "run")
     assert "TQC" in type(agent.model).__name__
-    buf = agent.model.replay_buffer
-    n = buf.buffer_size if buf.full else buf.pos
-    assert n >= 150 and set(np.round(buf.actions[:n, 0, 3], 3)) <= {-1.0, 1.0}  # the verifier's gripper, never sampled
     resumed = SACHERAgent(lambda: make_env("sv"), SACHERConfig(**{**cfg.__dict__, "total_steps": 200}))
     resumed.learn(tmp_path / "run", resume=True)
     assert "TQC" in type(resumed.model).__name__ and resumed.model.num_timesteps == 200

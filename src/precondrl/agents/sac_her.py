@@ -257,6 +257,13 @@ class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeigh
     """SB3 SAC whose replay buffer stores the executed action (it can explore uniformly and average its actor)."""
 
 
+def _with_hooks(base: type[Any], weights: type[Any]) -> type[Any]:
+    """``base`` (an SB3-API SAC or TQC) with the executed-action, random-action and actor-average hooks."""
+    prefix = "SBX" if base.__module__.startswith("sbx") else ""
+    return type(f"ExecutedAction{prefix}{base.__name__}",
+                (ExecutedActionMixin, RandomActionMixin, weights, PolicyAverageMixin, base), {})
+
+
 def sac_class(backend: str, threads: int = 1, algo: str = "sac") -> type[Any]:
     """The SAC (or TQC) class of a backend, with :class:`ExecutedActionMixin` applied.
 
@@ -274,17 +281,14 @@ def sac_class(backend: str, threads: int = 1, algo: str = "sac") -> type[Any]:
             from sb3_contrib import TQC
         except ImportError as e:
             raise ImportError("algo='tqc' on backend='sb3' needs sb3-contrib: pip install 'precondrl[train]'") from e
-        return type("ExecutedActionTQC", (ExecutedActionMixin, RandomActionMixin, _TorchActorWeights,
-                                          PolicyAverageMixin, TQC), {})
+        return _with_hooks(TQC, _TorchActorWeights)
     if threads == 1:
         os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     try:
         import sbx
     except ImportError as e:
         raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
-    base = sbx.TQC if algo == "tqc" else sbx.SAC
-    return type(f"ExecutedActionSBX{base.__name__}",
-                (ExecutedActionMixin, RandomActionMixin, _JaxActorWeights, PolicyAverageMixin, base), {})
+    return _with_hooks(sbx.TQC if algo == "tqc" else sbx.SAC, _JaxActorWeights)
 
 
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
