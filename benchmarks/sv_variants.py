@@ -16,7 +16,6 @@ import json
 import sys
 
 import gymnasium as gym
-import torch
 
 from precondrl.domains import obstructed_maze as om
 from precondrl.experiments.runs import EVAL_SEED, load_agent, run_episodes
@@ -29,15 +28,13 @@ out = {"run": run, "env_steps": agent.global_step, "episodes": episodes, "eval_s
 variants = [("baseline", None, False), ("sv_always_mask", True, True), ("sv_always_noop", True, False),
             ("sv_on_block_noop", "on_block", False), ("sv_never_mask", False, True), ("sv_never_noop", False, False)]
 for name, autofire, use_masks in variants:
-    gen = torch.Generator().manual_seed(EVAL_SEED)
-
     def make(autofire=autofire) -> gym.Env:
         env = gym.make(om.ENV_ID, max_steps=config["max_steps"])
         wrapped = Observer(env, bn) if autofire is None else Verifier(env, bn, autofire=autofire)
         return om.FlatObservation(wrapped)
 
-    def policy(obs, masks, gen: torch.Generator = gen):
-        return agent.act(obs, masks, rng=gen)
+    def policy(obs, masks, u):
+        return agent.act(obs, masks, u=u)
 
     res = run_episodes(make, policy, episodes, EVAL_SEED, t_max=576, use_masks=use_masks)
     out[name] = {k: res[k] for k in ("success_rate", "norm_return", "trace_counts")}

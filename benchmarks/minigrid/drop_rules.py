@@ -20,7 +20,6 @@ import sys
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction
 from precondrl.domains import obstructed_maze as om
@@ -56,12 +55,10 @@ out = {"run": run, "env_steps": agent.global_step, "episodes": episodes, "eval_s
 for name, cells in RULES.items():
     bn = rule_bn(cells)
     for placement, autofire in (("sv", True), ("sv_block", False)):
-        gen = torch.Generator().manual_seed(EVAL_SEED)
-
         def make(bn=bn, autofire=autofire) -> gym.Env:
             return om.FlatObservation(Verifier(gym.make(om.ENV_ID, max_steps=config["max_steps"]), bn, autofire=autofire))
 
-        res = run_episodes(make, lambda o, m, gen=gen: agent.act(o, m, rng=gen), episodes, EVAL_SEED, t_max=576,
+        res = run_episodes(make, lambda o, m, u: agent.act(o, m, u=u), episodes, EVAL_SEED, t_max=576,
                            use_masks=True)
         out[f"{name}/{placement}"] = {k: res[k] for k in ("success_rate", "norm_return", "trace_counts")}
         print(name, placement, res["success_rate"], round(res["norm_return"], 4), res["trace_counts"],

@@ -5,7 +5,7 @@ import torch
 from toys import PICKUP, TOGGLE, KeyDoorLine, key_door_bn
 
 from precondrl import CheckpointError, EmptyMaskError, Enforcer, MemoryTracer, Observer, PreconditionFeatures
-from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig, SLSpec, masked_logits
+from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig, SLSpec, coupled_sample, masked_logits
 
 TINY = dict(n_envs=4, n_steps=64, epochs=4, minibatches=2, hidden=32, rnd_hidden=32, rnd_out=16, lr=1e-3,
             anneal_lr=False)
@@ -21,6 +21,23 @@ def test_masked_logits_and_empty_mask():
     assert torch.softmax(out, -1)[1].tolist() == pytest.approx([0.0, 0.0, 1.0])
     with pytest.raises(EmptyMaskError, match="row 1"):
         masked_logits(logits, torch.tensor([[True, False, False], [False, False, False]]))
+
+
+def test_coupled_sample_is_the_masked_distribution_and_keeps_legal_draws():
+    rng = np.random.default_rng(0)
+    probs = np.tile([0.1, 0.6, 0.2, 0.1], (100_000, 1))
+    legal = np.tile([True, False, True, True], (100_000, 1))
+    u = rng.random((100_000, 2))
+    free, masked = coupled_sample(probs, u), coupled_sample(probs, u, legal)
+    assert not masked[~legal[np.arange(len(masked)), masked]].size  # never an illegal action
+    np.testing.assert_allclose(np.bincount(masked, minlength=4) / len(masked), [0.25, 0, 0.5, 0.25], atol=0.01)
+    np.testing.assert_allclose(np.bincount(free, minlength=4) / len(free), probs[0], atol=0.01)
+    kept = legal[np.arange(len(free)), free]
+    assert (masked[kept] == free[kept]).all()  # the mask only changes the steps where it binds
+    # a legal action whose probability underflowed to 0 is still drawn, uniformly among such
+    assert coupled_sample(np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.6]]), np.array([[False, True, True]])) == [2]
+    with pytest.raises(EmptyMaskError, match="row 0"):
+        coupled_sample(probs[:1], u[:1], np.zeros((1, 4), dtype=bool))
 
 
 def test_tiny_se_training_learns():

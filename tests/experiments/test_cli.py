@@ -88,10 +88,19 @@ def test_env_options_are_validated_and_recorded(tmp_path, capsys):
 
 
 def test_run_episodes_runs_exactly_n_seeded_episodes():
-    rng = np.random.default_rng(0)
-    res = run_episodes(lambda: KeyDoorLine(max_steps=10), lambda o, m: rng.integers(2, size=len(o)), 7, 0,
+    res = run_episodes(lambda: KeyDoorLine(max_steps=10), lambda o, m, u: (u[:, 0] * 2).astype(int), 7, 0,
                        n_envs=3, t_max=10)
     assert res["episodes"] == 7 and len(res["success"]) == 7 and all(1 <= x <= 10 for x in res["lengths"])
+
+
+def test_an_episode_does_not_depend_on_its_batch():
+    """Each episode draws from its own seeded stream: the same lengths with 1, 3 or 16 envs."""
+    def right_pickup_toggle(o, m, u):
+        return 1 + (u[:, 0] * 3).astype(int)
+
+    runs = [run_episodes(lambda: KeyDoorLine(max_steps=20), right_pickup_toggle, 9, 5, n_envs=n,
+                         t_max=20)["lengths"] for n in (1, 3, 16)]
+    assert runs[0] == runs[1] == runs[2] and len(set(runs[0])) > 1
 
 
 def test_overhead_bench_reports_a_ratio():

@@ -111,10 +111,47 @@ class SLSpec:
 
 def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Set illegal logits to a large negative number; an all-false row raises :class:`EmptyMaskError`."""
-    if not bool(mask.any(dim=-1).all()):
-        bad = int((~mask.any(dim=-1)).nonzero()[0, 0])
-        raise EmptyMaskError(f"action mask row {bad} allows no action; a BN mask always allows navigation")
+    _check_rows(mask.numpy())
     return torch.where(mask, logits, torch.full_like(logits, -1e8))
+
+
+def coupled_sample(probs: np.ndarray, u: np.ndarray, legal: np.ndarray | None = None) -> np.ndarray:
+    """Draw one action per row of ``probs`` (N, A) from the uniforms ``u`` (N, 2), within ``legal``.
+
+    The unrestricted inverse-CDF draw from ``u[:, 0]`` is kept wherever it is legal; only where it is
+    not is the action drawn again, from ``u[:, 1]``, among the legal actions. That is exactly a draw
+    from the masked (renormalised) distribution, and it is the unmasked policy's own draw wherever the
+    mask does not bind, so a masked and an unmasked run on the same uniforms part only at the steps
+    the mask changed: SV against its baseline becomes a paired comparison.
+
+    Example:
+        >>> coupled_sample(np.array([[0.5, 0.5]]), np.array([[0.9, 0.2]]), np.array([[True, False]]))
+        array([0])
+    """
+    first = _inverse_cdf(probs, u[:, 0])
+    if legal is None:
+        return first
+    legal = np.asarray(legal, dtype=bool)
+    _check_rows(legal)
+    kept = legal[np.arange(len(first)), first]
+    return np.where(kept, first, _inverse_cdf(np.where(legal, probs, 0.0), u[:, 1], legal))
+
+
+def _check_rows(mask: np.ndarray) -> None:
+    empty = ~mask.any(axis=-1)
+    if empty.any():
+        raise EmptyMaskError(f"action mask row {int(np.flatnonzero(empty)[0])} allows no action; "
+                             "a BN mask always allows navigation")
+
+
+def _inverse_cdf(weights: np.ndarray, u: np.ndarray, support: np.ndarray | None = None) -> np.ndarray:
+    c = np.cumsum(weights, axis=-1)
+    idx = (c > u[:, None] * c[:, -1:]).argmax(-1)
+    if support is not None:  # rows whose legal actions all have probability 0 (underflow): uniform over them
+        dead = c[:, -1] <= 0
+        if dead.any():
+            idx[dead] = _inverse_cdf(support[dead].astype(float), u[dead])
+    return idx
 
 
 def _layer(i: int, o: int, std: float = float(np.sqrt(2))) -> nn.Linear:
@@ -214,23 +251,36 @@ class PPORND:
         self.ret_rms = RunningMeanStd(())
         self.update_idx = 0
         self.global_step = 0
+        self.act_rng = np.random.default_rng([config.seed, 2])  # act() without given uniforms
         self._rff: np.ndarray | None = None  # RND reward filter state (discounted intrinsic return per env)
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False,
-            rng: torch.Generator | None = None) -> np.ndarray:
-        """Env actions for a batch of observations (SL: drawn from the joint nav + P_psi distribution)."""
+            u: np.ndarray | None = None) -> np.ndarray:
+        """Env actions for a batch of observations (SL: drawn from the joint nav + P_psi distribution).
+
+        Args:
+            obs: (N, obs_dim) observations.
+            masks: optional (N, n_actions) legal sets; a sampled action outside one is redrawn among
+                the legal actions (:func:`coupled_sample`), an argmax is taken over the legal ones.
+            deterministic: take the argmax instead of sampling.
+            u: (N, 2) uniforms in [0, 1) that decide the samples (each episode's own stream in
+                :func:`~precondrl.experiments.runs.run_episodes`); if None, from ``self.act_rng``.
+        """
         logits, _, _, p_logits = self.net(torch.as_tensor(obs, dtype=torch.float32))
-        if self.sl is not None:
-            joint = joint_logits(logits, p_logits)  # type: ignore[arg-type]
-            idx = joint.argmax(-1) if deterministic else torch.multinomial(joint.exp(), 1, generator=rng).squeeze(-1)
-            return np.array([joint_to_env_action(self.sl.bn, int(i)) for i in idx])
-        if masks is not None:
-            logits = masked_logits(logits, torch.as_tensor(masks, dtype=torch.bool))
+        if self.sl is not None:  # SL: one distribution over nav + P_psi outcomes, no mask at inference
+            logits, masks = joint_logits(logits, p_logits), None  # type: ignore[arg-type]
         if deterministic:
-            return logits.argmax(-1).numpy()
-        return torch.multinomial(torch.softmax(logits, -1), 1, generator=rng).squeeze(-1).numpy()
+            if masks is not None:
+                logits = masked_logits(logits, torch.as_tensor(masks, dtype=torch.bool))
+            idx = logits.argmax(-1).numpy()
+        else:
+            draws = self.act_rng.random((len(logits), 2)) if u is None else u
+            idx = coupled_sample(torch.softmax(logits, -1).numpy(), draws, masks)
+        if self.sl is not None:
+            return np.array([joint_to_env_action(self.sl.bn, int(i)) for i in idx])
+        return idx
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

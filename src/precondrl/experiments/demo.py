@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from precondrl.experiments.registry import get_domain
-from precondrl.experiments.runs import EVAL_SEED, evaluate_run, run_episodes, train
+from precondrl.experiments.runs import EVAL_SEED, EpisodePolicy, evaluate_run, run_episodes, train
 
 ENV = "minigrid-om-1dlh"
 
@@ -27,10 +24,8 @@ def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo",
     train(ENV, "se", steps, 0, run, progress=True, agent_overrides=agent_overrides)
     print(f"[2/3] evaluating on {episodes} fresh seeds ...")
     se = evaluate_run(run, episodes)
-    rng = np.random.default_rng(0)
-
-    def random_policy(n: int) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
-        return lambda obs, masks: rng.integers(n, size=len(obs))
+    def random_policy(n: int) -> EpisodePolicy:  # uniform over n actions, from each episode's own draws
+        return lambda obs, masks, u: (u[:, 0] * n).astype(int)
 
     raw = run_episodes(lambda: dom.make_env("baseline"), random_policy(7), episodes, EVAL_SEED, t_max=dom.t_max)
     rse = run_episodes(lambda: dom.make_env("se"), random_policy(3), episodes, EVAL_SEED, t_max=dom.t_max)

@@ -26,7 +26,7 @@ from precondrl.experiments.registry import PLACEMENTS, get_domain
 
 T = TypeVar("T")
 
-__all__ = ["EVAL_SEED", "evaluate_run", "load_agent", "run_episodes", "train"]
+__all__ = ["EVAL_SEED", "EpisodePolicy", "episode_draws", "evaluate_run", "load_agent", "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
 SV_PLACEMENTS = ("sv", "sv_block")  # verifiers on a baseline's weights (sv_block: no auto-firing)
@@ -283,14 +283,23 @@ def load_agent(run_dir: str | Path, eval_placement: str | None = None) -> tuple[
     return agent, config
 
 
-def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
-                 episodes: int, seed: int, n_envs: int = 16, t_max: int | None = None,
-                 use_masks: bool = False) -> dict[str, Any]:
+EpisodePolicy = Callable[[np.ndarray, "np.ndarray | None", np.ndarray], np.ndarray]
+
+
+def episode_draws(seed: int) -> np.random.Generator:
+    """The policy's random stream for the evaluation episode whose env is reset with ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))  # apart from the env's own stream
+
+
+def run_episodes(make_env: Callable[[], Any], policy: EpisodePolicy, episodes: int, seed: int, n_envs: int = 16,
+                 t_max: int | None = None, use_masks: bool = False) -> dict[str, Any]:
     """Run exactly ``episodes`` episodes with seeds ``seed .. seed + episodes - 1`` (no length bias).
 
-    ``policy(obs_batch, masks_or_None) -> actions``. Returns success rate, normalised return
-    (paper: success x (1 - 0.9 t_bar / t_max), t_bar = mean solved length), per-episode lists and
-    summed trace counts.
+    ``policy(obs_batch, masks_or_None, u) -> actions``, where ``u`` holds two uniforms per row from
+    that episode's own generator (seeded by the episode's seed), so an episode's trajectory does not
+    depend on ``n_envs`` or on the other episodes in its batch, and two placements evaluated on the
+    same seeds share their random draws. Returns success rate, normalised return (paper: success x
+    (1 - 0.9 t_bar / t_max), t_bar = mean solved length), per-episode lists and summed trace counts.
     """
     n_envs = min(n_envs, episodes)
     envs = [make_env() for _ in range(n_envs)]
@@ -300,16 +309,23 @@ def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.n
     lengths: dict[int, int] = {}
     results: dict[int, tuple[bool, int, float]] = {}
     counts = dict.fromkeys(EVENT_KINDS, 0)
-    for i, e in enumerate(envs):
+    draws: dict[int, np.random.Generator] = {}  # env slot -> its current episode's generator
+
+    def start(i: int) -> None:
+        nonlocal next_seed
+        obs[i], _ = envs[i].reset(seed=seed + next_seed)
+        draws[i] = episode_draws(seed + next_seed)
+        active[i], lengths[next_seed] = next_seed, 0
+        next_seed += 1
+
+    for i in range(n_envs):
         if next_seed < episodes:
-            obs[i], _ = e.reset(seed=seed + next_seed)
-            active[i], lengths[next_seed] = next_seed, 0
-            next_seed += 1
+            start(i)
     while any(a is not None for a in active):
         idx = [i for i, a in enumerate(active) if a is not None]
         batch = np.stack([obs[i] for i in idx])
         masks = np.stack([envs[i].get_wrapper_attr("action_masks")() for i in idx]) if use_masks else None
-        acts = policy(batch, masks)
+        acts = policy(batch, masks, np.stack([draws[i].random(2) for i in idx]))
         for j, i in enumerate(idx):
             ep = active[i]
             assert ep is not None
@@ -321,9 +337,7 @@ def run_episodes(make_env: Callable[[], Any], policy: Callable[[np.ndarray, np.n
                 for k, v in info.get("precond", {}).get("episode", {}).items():
                     counts[k] += v
                 if next_seed < episodes:
-                    obs[i], _ = envs[i].reset(seed=seed + next_seed)
-                    active[i], lengths[next_seed] = next_seed, 0
-                    next_seed += 1
+                    start(i)
                 else:
                     active[i] = None
     for e in envs:
@@ -430,14 +444,10 @@ def _evaluate_compound(run: Path, config: dict[str, Any], agent: Any, dom: Any, 
 
 def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: str, episodes: int, seed: int,
                        tracer: Any, deterministic: bool) -> dict[str, Any]:
-    import torch
-
-    gen = torch.Generator().manual_seed(seed)
-
-    def policy(obs: np.ndarray, masks: np.ndarray | None) -> np.ndarray:
-        if config["placement"] == "maskable_ppo":
+    def policy(obs: np.ndarray, masks: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+        if config["placement"] == "maskable_ppo":  # sb3's own sampler (torch's global generator)
             return agent.act(obs, masks, deterministic=deterministic)
-        return agent.act(obs, masks, deterministic=deterministic, rng=gen)
+        return agent.act(obs, masks, deterministic=deterministic, u=u)
 
     # SV hands the policy the BN's legal set, so a blocked proposal falls back to the policy's own best
     # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
