@@ -2,9 +2,11 @@
 
 Usage: python benchmarks/minigrid/sv_paired.py RUN_DIR [EPISODES] > paired.json
 
-Every episode is run three times on the same env seed and the same policy draws
+Every episode is run five times on the same env seed and the same policy draws
 (``run_episodes``' per-episode stream and ``coupled_sample``): as the baseline, as SV without
-auto-firing (``sv_block``) and as the paper's SV (``sv``). Under the coupled sampler an SV run is
+auto-firing (``sv_block``), as the paper's SV (``sv``), as ``sv_block`` whose blocked draws are
+redrawn among all legal actions (the semantics before session 12), and as ``sv_block`` without
+the mask, where the verifier replaces a blocked proposal by the no-op (``done``). Under the coupled sampler an SV run is
 the baseline's own trajectory until the first step where the BN changes the action: the mask
 binds (the policy's draw was an illegal structural action and is redrawn among the legal ones)
 or the verifier auto-fires. So every difference in outcome is caused by such a step, and the
@@ -22,13 +24,17 @@ import numpy as np
 
 from precondrl.experiments.registry import get_domain
 from precondrl.experiments.runs import EVAL_SEED, episode_draws, load_agent
+from precondrl.placements.wrappers import verifier_masks
 
 ACTION_NAMES = ["left", "right", "forward", "pickup", "drop", "toggle", "done"]
 SHOWN = ("front_is_key", "front_is_ball", "front_droppable", "carrying_key", "hands_empty", "door_opened")
 
 
-def run(agent: Any, env: Any, seed: int, masked: bool) -> dict[str, Any]:
-    """One episode; ``masked``: the policy gets the BN mask (SV). Returns outcome and the BN's actions."""
+def run(agent: Any, env: Any, seed: int, masked: str | None) -> dict[str, Any]:
+    """One episode. ``masked``: None (the baseline), ``"verifier"`` (the policy redraws only what SV
+    would block, among the non-structural actions: ``verifier_masks``, what ``precondrl eval`` does)
+    or ``"legal"`` (redraw among all legal actions, another structural one included: sb3-contrib's
+    ``action_masks()`` semantics). Returns the outcome and the steps where the BN acted."""
     obs, _ = env.reset(seed=seed)
     draws = episode_draws(seed)
     events: list[dict[str, Any]] = []
@@ -36,8 +42,11 @@ def run(agent: Any, env: Any, seed: int, masked: bool) -> dict[str, Any]:
     for t in range(10_000):
         u = draws.random((1, 2))
         free = int(agent.act(obs[None], None, u=u)[0])
-        mask = env.get_wrapper_attr("action_masks")()[None] if masked else None
-        proposed = int(agent.act(obs[None], mask, u=u)[0]) if masked else free
+        proposed = free
+        if masked:
+            mask = env.get_wrapper_attr("action_masks")()[None]
+            kept, fallback = verifier_masks(bn, mask) if masked == "verifier" else (mask, None)
+            proposed = int(agent.act(obs[None], kept, u=u, fallback=fallback)[0])
         values = env.get_wrapper_attr("evaluation").values()
         obs, r, term, trunc, info = env.step(proposed)
         ev = info["precond"]["event"]
@@ -59,11 +68,13 @@ def main() -> None:
     dom = get_domain(config["env_id"])
     envs = {p: dom.make_env(p, max_steps=int(config["max_steps"])) for p in ("baseline", "sv_block", "sv")}
     seeds = [EVAL_SEED + k for k in range(episodes)]
-    base = [run(agent, envs["baseline"], s, masked=False) for s in seeds]
+    base = [run(agent, envs["baseline"], s, masked=None) for s in seeds]
     out: dict[str, Any] = {"run": run_dir, "env_steps": agent.global_step, "episodes": episodes,
                            "eval_seed": EVAL_SEED, "baseline_success": float(np.mean([b["success"] for b in base]))}
-    for placement in ("sv_block", "sv"):
-        rows = [run(agent, envs[placement], s, masked=True) for s in seeds]
+    for name, placement, masked in (("sv_block", "sv_block", "verifier"), ("sv", "sv", "verifier"),
+                                    ("sv_block, legal redraw", "sv_block", "legal"),
+                                    ("sv_block, no-op", "sv_block", None)):
+        rows = [run(agent, envs[placement], s, masked=masked) for s in seeds]
         touched = [i for i, r in enumerate(rows) if r["events"]]
         untouched_same = all(rows[i]["length"] == base[i]["length"] and rows[i]["success"] == base[i]["success"]
                              for i in range(episodes) if i not in set(touched))
@@ -71,7 +82,7 @@ def main() -> None:
                           for i, r in enumerate(rows))
         lost = [i for i in touched if base[i]["success"] and not rows[i]["success"]]
         first = Counter((e["policy_draw"], e["kind"]) for i in touched for e in rows[i]["events"][:1])
-        out[placement] = {
+        out[name] = {
             "success": float(np.mean([r["success"] for r in rows])),
             "episodes_touched": len(touched),
             "untouched_episodes_identical_to_baseline": untouched_same,
@@ -81,7 +92,7 @@ def main() -> None:
                                "n_bn_actions": len(rows[i]["events"]), "first_bn_actions": rows[i]["events"][:4]}
                               for i in lost],
         }
-        print(placement, out[placement]["success"], len(touched), dict(outcome), file=sys.stderr, flush=True)
+        print(name, out[name]["success"], len(touched), dict(outcome), file=sys.stderr, flush=True)
     print(json.dumps(out, indent=1))
 
 

@@ -6,6 +6,7 @@ from toys import PICKUP, TOGGLE, KeyDoorLine, key_door_bn
 
 from precondrl import CheckpointError, EmptyMaskError, Enforcer, MemoryTracer, Observer, PreconditionFeatures
 from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig, SLSpec, coupled_sample, masked_logits
+from precondrl.placements.wrappers import verifier_masks
 
 TINY = dict(n_envs=4, n_steps=64, epochs=4, minibatches=2, hidden=32, rnd_hidden=32, rnd_out=16, lr=1e-3,
             anneal_lr=False)
@@ -38,6 +39,27 @@ def test_coupled_sample_is_the_masked_distribution_and_keeps_legal_draws():
     assert coupled_sample(np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.6]]), np.array([[False, True, True]])) == [2]
     with pytest.raises(EmptyMaskError, match="row 0"):
         coupled_sample(probs[:1], u[:1], np.zeros((1, 4), dtype=bool))
+
+
+def test_under_sv_a_blocked_draw_falls_back_to_a_non_structural_action():
+    bn = key_door_bn()  # 0 left, 1 right (nav), 2 pickup, 3 toggle (structural), 4 noop (inert)
+    rng = np.random.default_rng(1)
+    n = 20_000
+    probs = rng.dirichlet(np.ones(5), size=n)
+    legal = np.ones((n, 5), dtype=bool)
+    legal[:, 2:] = rng.random((n, 3)) < 0.5  # random structural legality; inert is never "legal"
+    legal[:, 4] = False
+    kept, fallback = verifier_masks(bn, legal)
+    u = rng.random((n, 2))
+    free, sv = coupled_sample(probs, u), coupled_sample(probs, u, kept, fallback)
+    blocked = bn.structural_mask[free] & ~legal[np.arange(n), free]
+    assert blocked.any() and (~blocked).any()
+    assert (sv[~blocked] == free[~blocked]).all()  # everything SV lets through is the policy's own draw
+    assert not bn.structural_mask[sv[blocked]].any()  # a blocked draw never becomes another structural action
+    agent = PPORND(lambda: Observer(KeyDoorLine(), bn), PPORNDConfig(total_steps=256, seed=0, **TINY))
+    obs = np.zeros((n, 3), dtype=np.float32)
+    det = agent.act(obs[:50], kept[:50], deterministic=True, fallback=fallback[:50])
+    assert all(kept[i, a] for i, a in enumerate(det))
 
 
 def test_tiny_se_training_learns():

@@ -115,14 +115,16 @@ def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask, logits, torch.full_like(logits, -1e8))
 
 
-def coupled_sample(probs: np.ndarray, u: np.ndarray, legal: np.ndarray | None = None) -> np.ndarray:
+def coupled_sample(probs: np.ndarray, u: np.ndarray, legal: np.ndarray | None = None,
+                   fallback: np.ndarray | None = None) -> np.ndarray:
     """Draw one action per row of ``probs`` (N, A) from the uniforms ``u`` (N, 2), within ``legal``.
 
     The unrestricted inverse-CDF draw from ``u[:, 0]`` is kept wherever it is legal; only where it is
-    not is the action drawn again, from ``u[:, 1]``, among the legal actions. That is exactly a draw
-    from the masked (renormalised) distribution, and it is the unmasked policy's own draw wherever the
-    mask does not bind, so a masked and an unmasked run on the same uniforms part only at the steps
-    the mask changed: SV against its baseline becomes a paired comparison.
+    not is the action drawn again, from ``u[:, 1]``, among the ``fallback`` actions (default: the
+    legal ones). With the default that is exactly a draw from the masked (renormalised)
+    distribution, and in every case it is the unmasked policy's own draw wherever the mask does not
+    bind, so a masked and an unmasked run on the same uniforms part only at the steps the mask
+    changed: SV against its baseline becomes a paired comparison.
 
     Example:
         >>> coupled_sample(np.array([[0.5, 0.5]]), np.array([[0.9, 0.2]]), np.array([[True, False]]))
@@ -132,9 +134,10 @@ def coupled_sample(probs: np.ndarray, u: np.ndarray, legal: np.ndarray | None = 
     if legal is None:
         return first
     legal = np.asarray(legal, dtype=bool)
-    _check_rows(legal)
+    redraw = legal if fallback is None else np.asarray(fallback, dtype=bool)
+    _check_rows(redraw)
     kept = legal[np.arange(len(first)), first]
-    return np.where(kept, first, _inverse_cdf(np.where(legal, probs, 0.0), u[:, 1], legal))
+    return np.where(kept, first, _inverse_cdf(np.where(redraw, probs, 0.0), u[:, 1], redraw))
 
 
 def _check_rows(mask: np.ndarray) -> None:
@@ -257,7 +260,7 @@ class PPORND:
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False,
-            u: np.ndarray | None = None) -> np.ndarray:
+            u: np.ndarray | None = None, fallback: np.ndarray | None = None) -> np.ndarray:
         """Env actions for a batch of observations (SL: drawn from the joint nav + P_psi distribution).
 
         Args:
@@ -267,17 +270,23 @@ class PPORND:
             deterministic: take the argmax instead of sampling.
             u: (N, 2) uniforms in [0, 1) that decide the samples (each episode's own stream in
                 :func:`~precondrl.experiments.runs.run_episodes`); if None, from ``self.act_rng``.
+            fallback: optional (N, n_actions) set an action outside ``masks`` is replaced from (the
+                policy's preference among them); default: ``masks`` itself.
         """
         logits, _, _, p_logits = self.net(torch.as_tensor(obs, dtype=torch.float32))
         if self.sl is not None:  # SL: one distribution over nav + P_psi outcomes, no mask at inference
             logits, masks = joint_logits(logits, p_logits), None  # type: ignore[arg-type]
-        if deterministic:
+        if deterministic:  # the argmax if it is in masks, else the best fallback action
+            scores = logits.numpy()
+            idx = scores.argmax(-1)
             if masks is not None:
-                logits = masked_logits(logits, torch.as_tensor(masks, dtype=torch.bool))
-            idx = logits.argmax(-1).numpy()
+                redraw = np.asarray(masks if fallback is None else fallback, dtype=bool)
+                _check_rows(redraw)
+                best = np.where(redraw, scores, -np.inf).argmax(-1)
+                idx = np.where(np.asarray(masks, dtype=bool)[np.arange(len(idx)), idx], idx, best)
         else:
             draws = self.act_rng.random((len(logits), 2)) if u is None else u
-            idx = coupled_sample(torch.softmax(logits, -1).numpy(), draws, masks)
+            idx = coupled_sample(torch.softmax(logits, -1).numpy(), draws, masks, fallback)
         if self.sl is not None:
             return np.array([joint_to_env_action(self.sl.bn, int(i)) for i in idx])
         return idx

@@ -373,6 +373,8 @@ class PreconditionBN:
         self.navigation: tuple[int, ...] = nav
         self.structural_ids: tuple[int, ...] = tuple(sorted(struct_ids))
         self.inert: tuple[int, ...] = tuple(i for i in range(n) if i not in struct_ids and i not in nav)
+        self.structural_mask = np.isin(np.arange(n), self.structural_ids)  # over the full action space
+        self.structural_mask.flags.writeable = False
         self.noop_action = noop_action
 
     def _check_rule_names(self) -> None:

@@ -444,14 +444,22 @@ def _evaluate_compound(run: Path, config: dict[str, Any], agent: Any, dom: Any, 
 
 def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: str, episodes: int, seed: int,
                        tracer: Any, deterministic: bool) -> dict[str, Any]:
+    from precondrl.placements.wrappers import verifier_masks
+
+    bn = dom.make_bn()
+
     def policy(obs: np.ndarray, masks: np.ndarray | None, u: np.ndarray) -> np.ndarray:
         if config["placement"] == "maskable_ppo":  # sb3's own sampler (torch's global generator)
             return agent.act(obs, masks, deterministic=deterministic)
+        if placement in SV_PLACEMENTS and masks is not None:
+            kept, fallback = verifier_masks(bn, masks)
+            return agent.act(obs, kept, deterministic=deterministic, u=u, fallback=fallback)
         return agent.act(obs, masks, deterministic=deterministic, u=u)
 
-    # SV hands the policy the BN's legal set, so a blocked proposal falls back to the policy's own best
-    # legal action rather than to a no-op (a memoryless policy would re-propose it forever); the
-    # Verifier still checks every action it passes (and, for "sv", auto-fires a unique legal one).
+    # SV hands the policy what it would block, so a blocked proposal falls back to the policy's own best
+    # non-structural action rather than to a no-op (a memoryless policy would re-propose it forever) or
+    # to another structural action the policy did not choose; the Verifier still checks every action it
+    # passes (and, for "sv", auto-fires a unique legal one).
     masks = placement in SV_PLACEMENTS or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
     kw = dom.env_kwargs(config.get("env_config"))
     return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer, **kw),

@@ -30,7 +30,7 @@ from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, c
 from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
 from precondrl.placements.gate import Decision, Gate
 
-__all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Observer", "PreconditionFeatures", "Verifier"]
+__all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Observer", "PreconditionFeatures", "Verifier", "verifier_masks"]
 
 INFO_KEY = "precond"
 MASK_KEY = "action_mask"
@@ -212,6 +212,30 @@ class Verifier(Observer):
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         return self._gate.decide(proposed, ev)
+
+
+def verifier_masks(bn: PreconditionBN, action_masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What a policy under SV keeps and what it falls back to, from its env's ``action_masks()``.
+
+    Returns ``(kept, fallback)``, both shaped like ``action_masks`` (one row per env): a proposal
+    in ``kept`` (navigation, inert, a legal structural action) passes the verifier unchanged; one
+    outside it (an illegal structural action) would be blocked, so the policy takes its own best
+    action in ``fallback`` instead, the actions that fire nothing structural (the paper's
+    "a_struct = empty"). Never another structural action the policy did not choose. Pass both to
+    :meth:`precondrl.agents.ppo_rnd.PPORND.act` (``masks=kept, fallback=fallback``).
+
+    Example:
+        >>> from precondrl import PreconditionBN, Predicate, State, StructuralAction
+        >>> bn = PreconditionBN(n_actions=4, navigation=(0, 1),  # 2 = grab (structural), 3 = inert
+        ...     states=[State("x", lambda obs: obs[..., 0])],
+        ...     predicates=[Predicate("near", ("x",), lambda x: x < 1.0)],
+        ...     structural=[StructuralAction("grab", 2, "near")])
+        >>> kept, fallback = verifier_masks(bn, bn.action_mask(np.array([5.0]))[None])  # grab illegal
+        >>> kept.tolist(), fallback.tolist()
+        ([[True, True, False, True]], [[True, True, False, True]])
+    """
+    free = np.broadcast_to(~bn.structural_mask, np.shape(action_masks))
+    return np.asarray(action_masks, dtype=bool) | free, free
 
 
 class Enforcer(Observer):
