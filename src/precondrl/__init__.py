@@ -25,7 +25,7 @@ from precondrl.core.errors import (
 from precondrl.core.rules import parse_rule
 from precondrl.core.trace import JsonlTracer, MemoryTracer, TraceEvent
 from precondrl.placements.gate import Decision, Gate
-from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier
+from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier, verifier_masks
 
 __version__ = "0.1.0"
 
@@ -57,6 +57,7 @@ __all__ = [
     "UnknownEnvError",
     "UnknownNameError",
     "Verifier",
+    "verifier_masks",
     "__version__",
     "parse_rule",
 ]

@@ -181,11 +181,12 @@ class Verifier(Observer):
     structural actions nothing is auto-fired and the trace records ``"ambiguous"``.
 
     A blocked proposal is replaced by ``bn.noop_action``. A policy that can take a mask should get
-    ``action_masks()`` (``as_policy`` passes it to MaskablePPO-style ``predict``; precondrl's
-    agents take ``masks=``): it then never proposes an illegal structural action and falls back
-    to its own best legal action. Without the mask a memoryless policy facing the same
-    observation may re-propose the blocked action again and again (the no-op leaves the state
-    unchanged); the trace's ``blocked`` count shows it.
+    :func:`verifier_masks` (precondrl's agents take ``masks=kept, fallback=fallback``; a
+    MaskablePPO-style ``predict`` can take ``action_masks()``, which ``as_policy`` passes): it then
+    never proposes an illegal structural action and falls back to its own best action that fires
+    nothing structural. Without the mask a memoryless policy facing the same observation may
+    re-propose the blocked action again and again (the no-op leaves the state unchanged); the
+    trace's ``blocked`` count shows it.
 
     ``autofire=False`` only blocks (classic shielding); ``autofire="on_block"`` fires the unique
     legal candidate only in place of a blocked structural proposal. Auto-firing on a navigation
