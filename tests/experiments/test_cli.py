@@ -36,6 +36,10 @@ def test_train_eval_table_end_to_end(tmp_path, capsys):
                      "--no-progress", *TINY]) == 0
         assert main(["eval", str(out), "--episodes", "4"]) == 0
     assert main(["eval", str(results / "baseline-s0"), "--episodes", "4", "--placement", "sv"]) == 0
+    sv = json.loads((results / "baseline-s0" / "eval_sv.json").read_text())["trace_counts"]
+    base = json.loads((results / "baseline-s0" / "eval_baseline.json").read_text())["trace_counts"]
+    assert base["illegal"] > 0 and sv["illegal"] == 0 and sv["redrawn"] > 0  # the untrained baseline's
+    # illegal proposals are redrawn by SV's policy side, and counted
     run = results / "se-s0"
     meta = json.loads((run / "meta.json").read_text())
     assert meta["finished"] and meta["sessions"][0]["train_to_raw_ratio"] > 0

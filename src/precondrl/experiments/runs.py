@@ -447,12 +447,16 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
     from precondrl.placements.wrappers import verifier_masks
 
     bn = dom.make_bn()
+    redrawn = 0
 
     def policy(obs: np.ndarray, masks: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+        nonlocal redrawn
         if config["placement"] == "maskable_ppo":  # sb3's own sampler (torch's global generator)
             return agent.act(obs, masks, deterministic=deterministic)
         if placement in SV_PLACEMENTS and masks is not None:
             kept, fallback = verifier_masks(bn, masks)
+            own = agent.act(obs, None, deterministic=deterministic, u=u)  # what it would have run unwrapped
+            redrawn += int((~kept[np.arange(len(own)), own]).sum())  # SV's blocks, done on the policy side
             return agent.act(obs, kept, deterministic=deterministic, u=u, fallback=fallback)
         return agent.act(obs, masks, deterministic=deterministic, u=u)
 
@@ -462,8 +466,11 @@ def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: 
     # passes (and, for "sv", auto-fires a unique legal one).
     masks = placement in SV_PLACEMENTS or config["placement"] == "maskable_ppo" or bool(config["agent_config"].get("masked"))
     kw = dom.env_kwargs(config.get("env_config"))
-    return run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer, **kw),
-                        policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
+    res = run_episodes(lambda: dom.make_env(placement, max_steps=int(config["max_steps"]), tracer=tracer, **kw),
+                       policy, episodes, seed, t_max=dom.t_max, use_masks=masks)
+    if placement in SV_PLACEMENTS:
+        res["trace_counts"]["redrawn"] = redrawn  # counted, not hidden: the verifier itself then blocks 0
+    return res
 
 
 def _trained_steps(run: Path, config: dict[str, Any]) -> int:
