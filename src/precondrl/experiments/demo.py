@@ -24,6 +24,7 @@ def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo",
     train(ENV, "se", steps, 0, run, progress=True, agent_overrides=agent_overrides)
     print(f"[2/3] evaluating on {episodes} fresh seeds ...")
     se = evaluate_run(run, episodes)
+
     def random_policy(n: int) -> EpisodePolicy:  # uniform over n actions, from each episode's own draws
         return lambda obs, masks, u: (u[:, 0] * n).astype(int)
 
