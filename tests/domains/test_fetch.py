@@ -67,9 +67,13 @@ def _scripted(obs, ev):
     return np.clip((tgt - grip) * 10, -1, 1)
 
 
-def test_scripted_controller_with_se_gripper_picks_and_places():
+WIDE_ZONE = FetchThresholds(tau_reach=0.04, tau_below=0.03, tau_above=0.02)  # the grasp zone x2 (SV pilot)
+
+
+@pytest.mark.parametrize("thresholds", [FetchThresholds(), WIDE_ZONE], ids=["default", "wide-zone"])
+def test_scripted_controller_with_se_gripper_picks_and_places(thresholds):
     tracer = MemoryTracer()
-    env = make_env("se", tracer=tracer)
+    env = make_env("se", tracer=tracer, thresholds=thresholds)
     wins, episodes = 0, 20
     ungrounded = 0
     for ep in range(episodes):
