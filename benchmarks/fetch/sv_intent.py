@@ -30,7 +30,7 @@ from precondrl.placements.compound import CompoundVerifier
 class IntentVerifier(CompoundVerifier):
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         a, kind = super().to_env_action(action, allowed, reason)
-        own = float(self._check(action, self._full_dim)[self.slot.index])
+        own = float(np.asarray(action)[self.slot.index])  # super() has checked its shape
         if self.slot.fires(own) == allowed:  # the policy already does what the gate wants: keep its value
             a[self.slot.index] = own
         return a, kind

@@ -23,6 +23,7 @@ import numpy as np
 from precondrl.core.errors import CheckpointError, PrecondError
 from precondrl.core.trace import EVENT_KINDS, JsonlTracer
 from precondrl.experiments.registry import PLACEMENTS, get_domain
+from precondrl.placements.wrappers import verifier_masks
 
 T = TypeVar("T")
 
@@ -444,8 +445,6 @@ def _evaluate_compound(run: Path, config: dict[str, Any], agent: Any, dom: Any, 
 
 def _evaluate_discrete(agent: Any, config: dict[str, Any], dom: Any, placement: str, episodes: int, seed: int,
                        tracer: Any, deterministic: bool) -> dict[str, Any]:
-    from precondrl.placements.wrappers import verifier_masks
-
     bn = dom.make_bn()
     redrawn = 0
 
