@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
-# Put the committed resumable snapshots (benchmarks/resume/ENV/CELL: config, meta, metrics, checkpoint)
-# back under runs/ so that the benchmark queues resume them instead of starting over.
+# Put the committed resumable snapshots (benchmarks/resume/PATH: config, meta, metrics, checkpoint and,
+# for Fetch, the action log; made by snapshot_run.sh) back under runs/PATH, so that the benchmark
+# queues resume them instead of starting over.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for d in benchmarks/resume/*/*/; do
-  env=$(basename "$(dirname "$d")"); cell=$(basename "$d")
-  dest=runs/$env/$cell
+find benchmarks/resume -name config.json | while read -r cfg; do
+  d=$(dirname "$cfg"); dest=runs/${d#benchmarks/resume/}
   if [ -f "$dest/checkpoint.pt" ] || [ -f "$dest/checkpoint.zip" ]; then
     echo "$dest already has a checkpoint; left as it is"
   else
-    mkdir -p "$dest" && cp "$d"* "$dest/" && echo "restored $dest"
+    mkdir -p "$dest" && cp "$d"/* "$dest/" && echo "restored $dest"
   fi
 done

@@ -5,8 +5,11 @@ Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] > benchmarks/resu
 Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (one gradient step per
 env step, train_freq 1), sbx SAC with the same schedule, and sbx SAC with train_freq = gradient_steps
 = 16 (still one gradient step per env step, run as one jitted call). Every row uses the shared
-SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). Rows alternate so machine noise hits
-all of them; each is timed after its own 1,000 warm-up steps (learning_starts) plus 200 trained ones.
+SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). The last two rows are the apparatus the
+later Fetch results use (fetch_variant.sh): utd2-ln (sbx 16 env steps / 32 gradient steps, LayerNorm
+critics, random_eps 0.3, actor EMA) and deep-utd2-ln (the same with net_arch [256, 256, 256]); they do
+twice the gradient steps per env step of the others. Rows alternate so machine noise hits all of them;
+each is timed after its own 1,000 warm-up steps (learning_starts) plus 200 trained ones.
 """
 
 import json
@@ -22,6 +25,8 @@ STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
 REPEATS = int(sys.argv[2]) if len(sys.argv) > 2 else 2
 VARIANTS = {"sb3_default": dict(backend="sb3"), "sbx_1": dict(backend="sbx"),
             "sbx_16": dict(backend="sbx", train_freq=16, gradient_steps=16)}
+LN = dict(backend="sbx", train_freq=16, gradient_steps=32, critic_layer_norm=True, random_eps=0.3, policy_ema=0.995)
+VARIANTS |= {"utd2_ln": LN, "deep_utd2_ln": LN | dict(net_arch=(256, 256, 256))}
 
 
 def raw_rate(steps: int) -> float:

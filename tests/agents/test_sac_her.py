@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip("gymnasium_robotics")
 
-from precondrl.agents.sac_her import SACHERAgent, SACHERConfig, evaluate_success  # noqa: E402
+from precondrl.agents.sac_her import ACTION_LOG, SACHERAgent, SACHERConfig, evaluate_success  # noqa: E402
 from precondrl.core.errors import CheckpointError  # noqa: E402
 from precondrl.domains.fetch import make_env  # noqa: E402
 
@@ -32,6 +32,58 @@ def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
     resumed = SACHERAgent(lambda: make_env("se"), SACHERConfig(**{**TINY, "total_steps": 400, "backend": backend}))
     resumed.learn(tmp_path / "run", resume=True)
     assert resumed.model.num_timesteps == 400
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypatch, backend):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 400, "checkpoint_every": 320, "eval_every": 10**9,
+                          "random_eps": 0.3, "backend": backend})
+    save = SACHERAgent.save_checkpoint
+
+    def save_then_stop(self):  # the run is killed right after its 320-step checkpoint, mid-episode
+        save(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(SACHERAgent, "save_checkpoint", save_then_stop)
+    agent = SACHERAgent(lambda: make_env("se"), cfg)
+    with pytest.raises(KeyboardInterrupt):
+        agent.learn(tmp_path / "run")
+    monkeypatch.undo()
+    run = tmp_path / "run"
+    assert (run / ACTION_LOG).stat().st_size * 10 < (run / "replay_buffer.pkl").stat().st_size
+    (run / "replay_buffer.pkl").unlink()
+    resumed = SACHERAgent(lambda: make_env("se"), cfg)
+    resumed.learn(run, resume=True)
+    old, new = agent.model.replay_buffer, resumed.model.replay_buffer
+    n = old.pos  # 319: the checkpoint was taken inside step 320, before it was stored
+    assert n == 319 and resumed.model.num_timesteps == 400
+    for part in ("observations", "next_observations"):
+        for key in getattr(old, part):
+            assert np.array_equal(getattr(new, part)[key][:n], getattr(old, part)[key][:n])
+    for name in ("actions", "rewards", "dones", "timeouts", "ep_start"):
+        assert np.array_equal(getattr(new, name)[:n], getattr(old, name)[:n])
+    # training went on from the env state the replay ended in: the same episode, no reset
+    assert np.array_equal(new.observations["observation"][n], new.next_observations["observation"][n - 1])
+    assert new.ep_start[n, 0] == 300
+
+
+def test_a_tampered_or_mismatched_action_log_is_refused(tmp_path):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9})
+    SACHERAgent(lambda: make_env("se"), cfg).learn(tmp_path / "run")
+    run = tmp_path / "run"
+    (run / "replay_buffer.pkl").unlink()
+    with np.load(run / ACTION_LOG) as data:
+        actions, digest = data["actions"].copy(), data["digest"]
+    np.savez_compressed(run / ACTION_LOG, actions=actions[..., :2], digest=digest)  # another run's log
+    with pytest.raises(CheckpointError, match="shape"):
+        SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
+    actions[100, 0, 2] = -actions[100, 0, 2]
+    np.savez_compressed(run / ACTION_LOG, actions=actions, digest=digest)
+    with pytest.raises(CheckpointError, match="did not reproduce"):
+        SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
+    (run / ACTION_LOG).write_bytes(b"not an npz")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
 
 
 @pytest.mark.parametrize("algo", ["sac", "tqc"])

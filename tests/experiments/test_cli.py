@@ -167,6 +167,7 @@ def test_fetch_sl_resumes_its_head_and_its_metrics(tmp_path, capsys):
     steps = [json.loads(line)["global_step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == sorted(set(steps))  # no row logged twice across the resume
     (out / "replay_buffer.pkl").unlink()
+    (out / "replay_actions.npz").unlink(missing_ok=True)  # (none here: the resumed 400 steps wrapped its 300-slot buffer)
     capsys.readouterr()
     assert main([*args, "--resume"]) == 2
     assert "replay_buffer.pkl" in capsys.readouterr().err

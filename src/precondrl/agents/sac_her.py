@@ -30,12 +30,20 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   final snapshot is a lottery.
 * ``algo="tqc"`` swaps SAC for TQC (truncated quantile critics; sbx's or sb3-contrib's) behind
   the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
+* Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
+  beside it, the **action log** (``replay_actions.npz``: the buffer's actions and a digest of the
+  rest, about 5 MB at 300k steps). The env is deterministic given its seeds and the actions, so
+  ``learn(resume=True)`` without the pickle rebuilds the buffer by replaying the log through a
+  fresh env (checked against the digest; a mismatch is a :class:`CheckpointError`) and continues
+  from the env state the replay ends in. The log is small enough to commit, so a run can go on
+  in a later checkout (``benchmarks/snapshot_run.sh``).
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -54,8 +62,10 @@ from stable_baselines3.sac.policies import MultiInputPolicy
 from precondrl.agents.runio import atomic_write, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin", "SACHERAgent",
-           "SACHERConfig", "evaluate_success", "sac_class"]
+ACTION_LOG = "replay_actions.npz"
+
+__all__ = ["ACTION_LOG", "ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin",
+           "SACHERAgent", "SACHERConfig", "evaluate_success", "sac_class"]
 
 
 @dataclass
@@ -305,6 +315,17 @@ def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], epis
     return {**res, "deterministic": deterministic, "averaged": averaged and _averages(model)}
 
 
+def _buffer_digest(buf: Any, n: int) -> str:
+    """SHA-256 of the first ``n`` stored transitions (observations, next observations, rewards, flags)."""
+    h = hashlib.sha256()
+    for part in (buf.observations, buf.next_observations):
+        for key in sorted(part):
+            h.update(np.ascontiguousarray(part[key][:n]).tobytes())
+    for arr in (buf.actions, buf.rewards, buf.dones, buf.timeouts):
+        h.update(np.ascontiguousarray(arr[:n]).tobytes())
+    return h.hexdigest()
+
+
 def _averages(model: Any) -> bool:
     return getattr(model, "ema_params", None) is not None
 
@@ -441,11 +462,58 @@ class SACHERAgent:
             raise CheckpointError("save_checkpoint needs a run directory: pass one to learn()")
         atomic_write(self.run / "checkpoint.zip", self.model.save)
         atomic_write(self.run / "replay_buffer.pkl", self.model.save_replay_buffer)
+        log, n = self.run / ACTION_LOG, self._stored()
+        if n is None:  # overwritten transitions cannot be replayed
+            log.unlink(missing_ok=True)
+        else:
+            atomic_write(log, lambda tmp: self._save_action_log(tmp, n))
         if self.obs_norm is not None:
             obs_norm = self.obs_norm
             atomic_write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
         if self.on_save is not None:
             self.on_save(self.run)
+
+    def _stored(self) -> int | None:
+        """Transitions in the buffer, in the order they were added; ``None`` once it has wrapped around."""
+        buf = self.model.replay_buffer
+        if not buf.full:
+            return int(buf.pos)
+        # exactly full (the buffer is sized to the run); a checkpoint taken inside a step counts that step already
+        added = self.model.num_timesteps // self.venv.num_envs
+        return int(buf.buffer_size) if buf.pos == 0 and added <= buf.buffer_size + 1 else None
+
+    def _save_action_log(self, path: Path, n: int) -> None:
+        buf = self.model.replay_buffer
+        with path.open("wb") as fh:
+            np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)))
+
+    def _replay_action_log(self, path: Path) -> None:
+        """Refill the fresh replay buffer by stepping a fresh env through the logged actions."""
+        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+        if self.obs_norm is not None:
+            raise CheckpointError("a normalize_obs=True run resumes only from replay_buffer.pkl (replaying the "
+                                  "action log would also have to rebuild the normaliser's statistics)")
+        try:
+            with np.load(path) as data:
+                actions, digest = data["actions"], str(data["digest"])
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(f"action log {str(path)!r} is corrupt: {e}") from e
+        model, venv = self.model, self.venv
+        want = (venv.num_envs, *model.action_space.shape)
+        if actions.shape[1:] != want:
+            raise CheckpointError(f"action log {str(path)!r} holds actions of shape {actions.shape[1:]}, this run's "
+                                  f"policy acts with {want}: resume with the config the run was trained with")
+        model._last_obs = venv.reset()  # noqa: SLF001 (SB3's own rollout state), seeded as at the run's start
+        for a in actions:
+            new_obs, rewards, dones, infos = venv.step(model.policy.unscale_action(a))
+            # SB3's own store (the mixins' hooks would re-derive what the log already holds as executed)
+            OffPolicyAlgorithm._store_transition(model, model.replay_buffer, a, new_obs, rewards, dones, infos)  # noqa: SLF001
+        if _buffer_digest(model.replay_buffer, len(actions)) != digest:
+            raise CheckpointError(f"replaying {str(path)!r} did not reproduce the recorded transitions (another "
+                                  "MuJoCo or gymnasium-robotics build, or another env config?): resume from "
+                                  "replay_buffer.pkl instead")
+        model.num_timesteps = len(actions) * venv.num_envs  # a step taken after the last stored one is redone
 
     def load(self, path: str | Path) -> None:
         path = Path(path)
@@ -474,14 +542,18 @@ class SACHERAgent:
             if self.run is None:
                 raise CheckpointError("resume needs a run directory")
             self.load(self.run / "checkpoint.zip")
-            buf = self.run / "replay_buffer.pkl"
-            if not buf.exists():
-                raise CheckpointError(f"{str(buf)!r} is missing: an off-policy run resumes with its replay buffer; "
-                                      "restore it or train from scratch without --resume")
-            try:
-                self.model.load_replay_buffer(buf)
-            except Exception as e:  # noqa: BLE001
-                raise CheckpointError(f"replay buffer {str(buf)!r} is corrupt: {e}") from e
+            buf, log = self.run / "replay_buffer.pkl", self.run / ACTION_LOG
+            if buf.exists():
+                try:
+                    self.model.load_replay_buffer(buf)
+                except Exception as e:  # noqa: BLE001
+                    raise CheckpointError(f"replay buffer {str(buf)!r} is corrupt: {e}") from e
+            elif log.exists():
+                self._replay_action_log(log)
+            else:
+                raise CheckpointError(f"{str(buf)!r} is missing: an off-policy run resumes with its replay buffer "
+                                      f"or its action log ({ACTION_LOG}); restore one or train from scratch "
+                                      "without --resume")
             if self.on_resume is not None:
                 self.on_resume(self.run)
             truncate_metrics(self.run / "metrics.jsonl", int(self.model.num_timesteps))
