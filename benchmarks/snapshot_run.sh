@@ -9,8 +9,8 @@ for run in "$@"; do
   rel=${run#runs/}
   [ "$rel" != "$run" ] || { echo "$run: give a run directory under runs/" >&2; exit 2; }
   [ -f "$run/checkpoint.zip" ] || [ -f "$run/checkpoint.pt" ] || { echo "$run has no checkpoint" >&2; exit 2; }
-  if [ -f "$run/replay_buffer.pkl" ] && [ ! -f "$run/replay_actions.npz" ]; then
-    echo "$run has a replay buffer but no action log: it cannot resume without the pickle" >&2; exit 2
+  if [ -f "$run/replay_buffer.pkl" ] && [ ! -f "$run/replay_actions.npz" ]; then  # saved before action logs
+    ${PY:-.venv/bin/python} -c "import sys; from precondrl.agents.sac_her import export_action_log as e; e(sys.argv[1])" "$run"
   fi
   dest=benchmarks/resume/$rel
   rm -rf "$dest" && mkdir -p "$dest"

@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip("gymnasium_robotics")
 
-from precondrl.agents.sac_her import ACTION_LOG, SACHERAgent, SACHERConfig, evaluate_success  # noqa: E402
+from precondrl.agents.sac_her import ACTION_LOG, SACHERAgent, SACHERConfig, evaluate_success, export_action_log  # noqa: E402
 from precondrl.core.errors import CheckpointError  # noqa: E402
 from precondrl.domains.fetch import make_env  # noqa: E402
 
@@ -51,6 +51,11 @@ def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypa
     monkeypatch.undo()
     run = tmp_path / "run"
     assert (run / ACTION_LOG).stat().st_size * 10 < (run / "replay_buffer.pkl").stat().st_size
+    with np.load(run / ACTION_LOG) as saved:
+        logged = saved["actions"].copy(), str(saved["digest"])
+    (run / ACTION_LOG).unlink()  # as for a checkpoint saved before action logs existed
+    with np.load(export_action_log(run)) as exported:
+        assert np.array_equal(exported["actions"], logged[0]) and str(exported["digest"]) == logged[1]
     (run / "replay_buffer.pkl").unlink()
     resumed = SACHERAgent(lambda: make_env("se"), cfg)
     resumed.learn(run, resume=True)

@@ -65,7 +65,7 @@ from precondrl.core.errors import CheckpointError
 ACTION_LOG = "replay_actions.npz"
 
 __all__ = ["ACTION_LOG", "ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin",
-           "SACHERAgent", "SACHERConfig", "evaluate_success", "sac_class"]
+           "SACHERAgent", "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
 
 
 @dataclass
@@ -326,6 +326,31 @@ def _buffer_digest(buf: Any, n: int) -> str:
     return h.hexdigest()
 
 
+def _write_action_log(path: Path, buf: Any, n: int) -> None:
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)))
+
+
+def export_action_log(run_dir: str | Path) -> Path:
+    """Write a run's action log from its ``replay_buffer.pkl`` (for checkpoints saved before logs existed).
+
+    Example:
+        >>> export_action_log("runs/deep-utd2-ln/fetch-pick-place/baseline-s1")  # doctest: +SKIP
+    """
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    pkl = Path(run_dir) / "replay_buffer.pkl"
+    if not pkl.exists():
+        raise CheckpointError(f"{str(pkl)!r} does not exist: export_action_log reads a run's replay buffer")
+    buf = load_from_pkl(pkl)
+    if buf.full:
+        raise CheckpointError(f"the replay buffer in {str(pkl)!r} is full: a finished run has nothing to resume, "
+                              "and one whose buffer wrapped around cannot be replayed")
+    out = pkl.with_name(ACTION_LOG)
+    atomic_write(out, lambda tmp: _write_action_log(tmp, buf, int(buf.pos)))
+    return out
+
+
 def _averages(model: Any) -> bool:
     return getattr(model, "ema_params", None) is not None
 
@@ -483,9 +508,7 @@ class SACHERAgent:
         return int(buf.buffer_size) if buf.pos == 0 and added <= buf.buffer_size + 1 else None
 
     def _save_action_log(self, path: Path, n: int) -> None:
-        buf = self.model.replay_buffer
-        with path.open("wb") as fh:
-            np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)))
+        _write_action_log(path, self.model.replay_buffer, n)
 
     def _replay_action_log(self, path: Path) -> None:
         """Refill the fresh replay buffer by stepping a fresh env through the logged actions."""
