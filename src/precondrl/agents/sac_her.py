@@ -36,7 +36,8 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   ``learn(resume=True)`` without the pickle rebuilds the buffer by replaying the log through a
   fresh env (checked against the digest; a mismatch is a :class:`CheckpointError`) and continues
   from the env state the replay ends in. The log is small enough to commit, so a run can go on
-  in a later checkout (``benchmarks/snapshot_run.sh``).
+  in a later checkout (``benchmarks/snapshot_run.sh``). Not for SL: its gripper comes from a head
+  that changes as it learns, so its replay fails the digest check (resume it from the pickle).
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -491,7 +492,7 @@ class SACHERAgent:
         if n is None:  # overwritten transitions cannot be replayed
             log.unlink(missing_ok=True)
         else:
-            atomic_write(log, lambda tmp: self._save_action_log(tmp, n))
+            atomic_write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n))
         if self.obs_norm is not None:
             obs_norm = self.obs_norm
             atomic_write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
@@ -506,9 +507,6 @@ class SACHERAgent:
         # exactly full (the buffer is sized to the run); a checkpoint taken inside a step counts that step already
         added = self.model.num_timesteps // self.venv.num_envs
         return int(buf.buffer_size) if buf.pos == 0 and added <= buf.buffer_size + 1 else None
-
-    def _save_action_log(self, path: Path, n: int) -> None:
-        _write_action_log(path, self.model.replay_buffer, n)
 
     def _replay_action_log(self, path: Path) -> None:
         """Refill the fresh replay buffer by stepping a fresh env through the logged actions."""
