@@ -22,6 +22,8 @@
 #                   critic dropped; the zoo's Fetch algorithm) instead of SAC
 #   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
 #                   gradient_steps = 1): the throughput row's sample-efficiency check against sbx 16/16
+# $EXTRA_SET adds --set keys that do not change training, e.g. EXTRA_SET=checkpoint_every=10000
+# (a checkpoint every 10k steps instead of 20k, for a cell that must be snapshotted before a session ends).
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 ln="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true"  # ema-random-eps-ln, the base of the later variants (later --set keys win)
@@ -40,5 +42,5 @@ case $variant in
   *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
-  TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra" \
+  TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra ${EXTRA_SET:-}" \
   exec bash "$(dirname "$0")/cells.sh" fetch-pick-place "$@"
