@@ -48,11 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train one (ENV, placement, seed) cell into a run directory")
     t.add_argument("env", help=f"one of {', '.join(DOMAINS)}")
-    t.add_argument("--placement", choices=PLACEMENTS, default="baseline")
-    t.add_argument("--steps", type=int, default=500_000)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--placement", choices=PLACEMENTS, default=None, help="default: baseline, or the resumed run's")
+    t.add_argument("--steps", type=int, default=None, help="default: 500000, or the resumed run's")
+    t.add_argument("--seed", type=int, default=None, help="default: 0, or the resumed run's")
     t.add_argument("--out", default=None, help="run directory (default runs/ENV/PLACEMENT-sSEED)")
-    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its checkpoint, as it was started (--set takes only "
+                        "checkpoint_every)")
     t.add_argument("--max-steps", type=int, default=None, help="env horizon (default: the paper's t_max)")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="agent hyper-parameter overrides")
     t.add_argument("--env-set", nargs="*", default=[], metavar="KEY=VALUE",
@@ -100,9 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_train(a: argparse.Namespace) -> None:
-    from precondrl.experiments.runs import train
+    from precondrl.experiments.runs import read_config, train
 
-    run = train(a.env, a.placement, a.steps, a.seed, a.out, resume=a.resume, progress=not a.no_progress,
+    placement, seed, steps = a.placement or "baseline", 0 if a.seed is None else a.seed, a.steps or 500_000
+    out = a.out or Path("runs") / a.env / f"{placement}-s{seed}"
+    if a.resume:  # what the command line leaves out comes from the run
+        config = read_config(out)
+        placement = a.placement or config["placement"]
+        seed = config["seed"] if a.seed is None else a.seed
+        steps = a.steps or config["steps"]
+    run = train(a.env, placement, steps, seed, out, resume=a.resume, progress=not a.no_progress,
                 max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set))
     print(f"run written to {run}")
 

@@ -66,10 +66,19 @@ def test_resume_errors(tmp_path, capsys):
     assert "no config.json" in capsys.readouterr().err
     out = tmp_path / "r"
     assert main(["train", ENV, "--placement", "se", "--steps", "512", "--out", str(out), "--no-progress", *TINY]) == 0
+    capsys.readouterr()
+    resume = ["train", ENV, "--out", str(out), "--resume", "--no-progress"]
+    # a resume continues the run as it was started: another budget, seed or placement is refused
+    for other in (["--steps", "1024"], ["--seed", "3"], ["--placement", "baseline"], ["--set", "lr=0.1"]):
+        assert main([*resume, *other]) == 2
+        err = capsys.readouterr().err
+        assert "--resume" in err and "--out elsewhere" in err, other
+    assert main([*resume, "--set", "checkpoint_every=0"]) == 2
+    assert "positive whole number" in capsys.readouterr().err
     (out / "checkpoint.pt").write_bytes(b"garbage")
-    assert main(["train", ENV, "--placement", "se", "--steps", "1024", "--out", str(out), "--resume",
-                 "--no-progress"]) == 2
+    assert main([*resume, "--set", "checkpoint_every=7"]) == 2  # placement, seed and steps come from config.json
     assert "corrupt" in capsys.readouterr().err
+    assert json.loads((out / "config.json").read_text())["agent_config"]["checkpoint_every"] == 7
     assert main(["eval", str(tmp_path / "nowhere")]) == 2
 
 

@@ -27,11 +27,13 @@ from precondrl.placements.wrappers import verifier_masks
 
 T = TypeVar("T")
 
-__all__ = ["EVAL_SEED", "EpisodePolicy", "episode_draws", "evaluate_run", "load_agent", "run_episodes", "train"]
+__all__ = ["EVAL_SEED", "RESUME_KEYS", "EpisodePolicy", "episode_draws", "evaluate_run", "load_agent", "read_config",
+           "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
 SV_PLACEMENTS = ("sv", "sv_block")  # verifiers on a baseline's weights (sv_block: no auto-firing)
 SL_PLACEMENTS = ("sl", "sl_targets")  # compound SL: P_psi lives in the training env and is saved beside
+RESUME_KEYS = frozenset({"checkpoint_every"})  # agent keys a resume may change: when files are written, not what trains
 
 
 def _versions() -> dict[str, str]:
@@ -179,6 +181,48 @@ def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) 
     return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
+def read_config(run: str | Path) -> dict[str, Any]:
+    """The ``config.json`` of a run directory.
+
+    Raises:
+        CheckpointError: there is no run in ``run``.
+    """
+    path = Path(run) / "config.json"
+    if not path.exists():
+        raise CheckpointError(f"cannot resume: {str(run)!r} has no config.json (no run was started there)")
+    config: dict[str, Any] = json.loads(path.read_text())
+    return config
+
+
+def _resumed_config(run: Path, env_id: str, placement: str, steps: int, seed: int, max_steps: int | None,
+                    overrides: dict[str, Any], env_config: dict[str, Any] | None) -> dict[str, Any]:
+    """The stored config of ``run``, checked against what the resume asks for.
+
+    A resume continues the run as it was started. Only :data:`RESUME_KEYS` may change, because
+    they change when files are written, not what is trained; the change is saved in ``config.json``.
+    """
+    config = read_config(run)
+    asked = {"env_id": env_id, "placement": placement, "steps": steps, "seed": seed, "max_steps": max_steps,
+             "env_config": env_config or None}
+    differ = {k: v for k, v in asked.items() if v is not None and v != config.get(k)}
+    if differ:
+        stored = ", ".join(f"{k}={config.get(k)!r}" for k in differ)
+        raise PrecondError(f"{str(run)!r} was started with {stored}; --resume continues it as it was, not with "
+                           f"{', '.join(f'{k}={v!r}' for k, v in differ.items())}: pass the run's own values "
+                           "(or leave them out on the command line), or train a new run with --out elsewhere")
+    changing = sorted(set(overrides) - RESUME_KEYS)
+    if changing:
+        raise PrecondError(f"--set {', '.join(changing)} on --resume would change what the run trains; a resume "
+                           f"accepts only {', '.join(sorted(RESUME_KEYS))}: train a new run with --out elsewhere")
+    for k, v in overrides.items():
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise PrecondError(f"--set {k}={v!r}: {k} is a positive whole number")
+    if overrides:
+        config["agent_config"] = {**config["agent_config"], **overrides}
+        (run / "config.json").write_text(json.dumps(config, indent=2))
+    return config
+
+
 def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
           resume: bool = False, progress: bool = True, max_steps: int | None = None,
           agent_overrides: dict[str, Any] | None = None, env_config: dict[str, Any] | None = None) -> Path:
@@ -189,16 +233,16 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
     Raises:
         UnknownEnvError: unknown ENV id.
         CheckpointError: ``resume`` without a readable checkpoint.
-        PrecondError: the directory already holds a run and ``resume`` is False.
+        PrecondError: the directory already holds a run and ``resume`` is False; or a resume asks for
+            another placement, seed, steps, horizon or domain options than the run's, or for an
+            ``agent_overrides`` key outside :data:`RESUME_KEYS`.
     """
     dom = get_domain(env_id)
     _check_placement(placement)
     run = Path(out) if out is not None else Path("runs") / env_id / f"{placement}-s{seed}"
     cfg_path = run / "config.json"
     if resume:
-        if not cfg_path.exists():
-            raise CheckpointError(f"cannot resume: {str(run)!r} has no config.json (no run was started there)")
-        config = json.loads(cfg_path.read_text())
+        config = _resumed_config(run, env_id, placement, steps, seed, max_steps, agent_overrides or {}, env_config)
     else:
         if cfg_path.exists():
             raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
