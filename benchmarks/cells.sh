@@ -4,7 +4,8 @@
 # Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
 # Run dirs (with checkpoints) live in $RUNS/ENV (default runs); result files are copied to
 # $RESULTS/ENV (default benchmarks/results).
-# Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS; $SV_VARIANTS (default "sv")
+# Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
+# (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS; $SV_VARIANTS (default "sv")
 # lists the verifier variants evaluated on each baseline run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,7 +19,8 @@ for cell in "$@"; do
     echo "[$(date +%T)] $cell already trained"
   elif [ -f "$run/config.json" ]; then
     echo "[$(date +%T)] $cell resuming"
-    $PY -m precondrl.cli train "$ENV" --placement "$placement" --seed "$seed" --steps "$steps" --out "$run" --resume --no-progress
+    # shellcheck disable=SC2086
+    $PY -m precondrl.cli train "$ENV" --placement "$placement" --seed "$seed" --steps "$steps" --out "$run" --resume --no-progress ${RESUME_ARGS:-}
   else
     echo "[$(date +%T)] $cell training"
     # shellcheck disable=SC2086

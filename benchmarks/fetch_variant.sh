@@ -23,7 +23,8 @@
 #   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
 #                   gradient_steps = 1): the throughput row's sample-efficiency check against sbx 16/16
 # $EXTRA_SET adds --set keys that do not change training, e.g. EXTRA_SET=checkpoint_every=10000
-# (a checkpoint every 10k steps instead of 20k, for a cell that must be snapshotted before a session ends).
+# (a checkpoint every 10k steps instead of 20k, for a cell that must be snapshotted before a session ends);
+# on a resume too, where it is saved into the run's config.json.
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
 ln="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true"  # ema-random-eps-ln, the base of the later variants (later --set keys win)
@@ -43,4 +44,5 @@ case $variant in
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra ${EXTRA_SET:-}" \
+  RESUME_ARGS="${EXTRA_SET:+--set $EXTRA_SET}" \
   exec bash "$(dirname "$0")/cells.sh" fetch-pick-place "$@"
