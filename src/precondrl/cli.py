@@ -104,14 +104,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_train(a: argparse.Namespace) -> None:
     from precondrl.experiments.runs import read_config, train
 
-    placement, seed, steps = a.placement or "baseline", 0 if a.seed is None else a.seed, a.steps or 500_000
-    out = a.out or Path("runs") / a.env / f"{placement}-s{seed}"
+    given = {"placement": a.placement, "steps": a.steps, "seed": a.seed}
+
+    def filled(defaults: dict[str, Any]) -> dict[str, Any]:
+        return {k: defaults[k] if v is None else v for k, v in given.items()}
+
+    cell = filled({"placement": "baseline", "steps": 500_000, "seed": 0})
+    out = a.out or Path("runs") / a.env / f"{cell['placement']}-s{cell['seed']}"
     if a.resume:  # what the command line leaves out comes from the run
-        config = read_config(out)
-        placement = a.placement or config["placement"]
-        seed = config["seed"] if a.seed is None else a.seed
-        steps = a.steps or config["steps"]
-    run = train(a.env, placement, steps, seed, out, resume=a.resume, progress=not a.no_progress,
+        cell = filled(read_config(out))
+    run = train(a.env, cell["placement"], cell["steps"], cell["seed"], out, resume=a.resume, progress=not a.no_progress,
                 max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set))
     print(f"run written to {run}")
 
