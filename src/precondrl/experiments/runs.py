@@ -189,7 +189,7 @@ def read_config(run: str | Path) -> dict[str, Any]:
     """
     path = Path(run) / "config.json"
     if not path.exists():
-        raise CheckpointError(f"cannot resume: {str(run)!r} has no config.json (no run was started there)")
+        raise CheckpointError(f"{str(run)!r} is not a run directory: it has no config.json (no run was started there)")
     config: dict[str, Any] = json.loads(path.read_text())
     return config
 
@@ -318,10 +318,7 @@ def raw_env_rate(env_id: str, steps: int = 3000, seed: int = 0) -> float:
 def load_agent(run_dir: str | Path, eval_placement: str | None = None) -> tuple[Any, dict[str, Any]]:
     """Rebuild a run's agent from its config and final checkpoint."""
     run = Path(run_dir)
-    cfg_path = run / "config.json"
-    if not cfg_path.exists():
-        raise CheckpointError(f"{str(run)!r} is not a run directory (no config.json)")
-    config = json.loads(cfg_path.read_text())
+    config = read_config(run)
     agent = _build_agent(config, eval_placement)
     zipped = config["placement"] == "maskable_ppo" or config.get("agent") == "sac_her"
     agent.load(run / ("checkpoint.zip" if zipped else "checkpoint.pt"))
@@ -405,10 +402,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory.
     """
     run = Path(run_dir)
-    cfg_path = run / "config.json"
-    if not cfg_path.exists():
-        raise CheckpointError(f"{str(run)!r} is not a run directory (no config.json)")
-    config = json.loads(cfg_path.read_text())
+    config = read_config(run)
     placement = placement or config["placement"]
     _check_placement(placement)
     if config.get("agent") == "gnn_her":
