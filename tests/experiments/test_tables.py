@@ -56,3 +56,17 @@ def test_a_baseline_that_never_learns_gives_a_speedup_lower_bound(tmp_path, caps
     assert abs(sp["se"]["speedup_level"] - 50 / 30) < 1e-9 and sp["baseline"]["speedup_level"] is None
     assert main(["table", ENV, "--results", str(tmp_path)]) == 0
     assert ">=1.67" in capsys.readouterr().out
+
+
+def test_a_variant_row_names_its_paper_placement_and_sits_beside_the_papers_numbers(tmp_path, capsys):
+    _run(tmp_path, "baseline-s0", "baseline", 0, [0.2, 0.9])
+    _run(tmp_path, "se_targets-s0", "se_targets", 0, [1.0, 1.0])
+    assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rows["se_targets"]["placement"] == "se" and rows["baseline"]["placement"] == "baseline"
+    assert main(["table", ENV, "--results", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    se_line = next(x for x in lines if x.startswith("SE + g* targets"))
+    assert se_line.split("|")[1].split()[:2] == ["100k", "97.0"]  # the paper's SE row
+    assert not any(x.startswith("SE: ") for x in lines)  # no "(no result yet)" row for SE
+    assert any(x.startswith("SL: ") and "no result yet" in x for x in lines)

@@ -11,7 +11,7 @@ import numpy as np
 
 from precondrl.experiments.registry import get_domain
 
-__all__ = ["METHOD_LABELS", "collect_rows", "format_table"]
+__all__ = ["METHOD_LABELS", "PAPER_PLACEMENT", "collect_rows", "format_table"]
 
 METHOD_LABELS = {
     "baseline": "{pi} (baseline)",
@@ -24,6 +24,13 @@ METHOD_LABELS = {
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
     "greedy": "greedy geometric walker",
     "dijkstra": "Dijkstra (optimum)",
+}
+
+
+# The paper's placement each method is a variant of (None: a peer or a reference, not a placement).
+PAPER_PLACEMENT: dict[str, str | None] = {
+    "baseline": "baseline", "sv": "sv", "sv_block": "sv", "se": "se", "se_targets": "se",
+    "sl": "sl", "sl_targets": "sl", "maskable_ppo": None, "greedy": None, "dijkstra": None,
 }
 
 
@@ -40,7 +47,8 @@ def _eval_files(root: Path, env_id: str) -> list[Path]:
 def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") -> list[dict[str, Any]]:
     """One row per method: mean +- std of success over seeds, normalised return, env steps, seeds.
 
-    Reads every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice
+    ``method`` is the exact placement run (e.g. ``se_targets``); ``placement`` is the paper's
+    placement it is a variant of (``baseline``, ``sv``, ``se``, ``sl``; None for a peer). Reads every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice
     counts once (the newest file).
     """
     get_domain(env_id)  # validates the id
@@ -61,6 +69,7 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
         succ = np.array([r["success_rate"] for r in res])
         rows.append({
             "method": method,
+            "placement": PAPER_PLACEMENT.get(method),
             "env_steps": int(np.mean([r["env_steps"] for r in res])),
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std(ddof=1)) if len(succ) > 1 else 0.0,
@@ -198,9 +207,15 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         return (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
                 f"{_num(p['norm_return'], '.2f'):>9}")
 
-    seen = set()
+    # The paper's numbers go beside its own method's row or, when that has no result, beside the
+    # first variant of the same placement (e.g. SE's beside "SE + g* targets").
+    methods = [r["method"] for r in rows]
+    beside = {m: m for m in methods if m in paper}
+    for m in methods:
+        fam = PAPER_PLACEMENT.get(m)
+        if fam in paper and fam not in methods and fam not in beside.values():
+            beside[m] = fam
     for r in rows:
-        seen.add(r["method"])
         line = (f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} "
                 f"{_pct(r['success_mean'], r['success_std']):>13} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}")
         if extra:
@@ -211,9 +226,9 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         if route:
             line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
                      f" {_num(r.get('spl'), '.3f'):>5}")
-        lines.append(line + paper_cols(r["method"]))
+        lines.append(line + paper_cols(beside.get(r["method"], "")))
     for m in paper:
-        if m not in seen:
+        if m not in beside.values():
             pad = (33 if extra else 0) + (28 if route else 0)
             lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * pad + paper_cols(m))
     return "\n".join(lines)
