@@ -48,8 +48,9 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
     """One row per method: mean +- std of success over seeds, normalised return, env steps, seeds.
 
     ``method`` is the exact placement run (e.g. ``se_targets``); ``placement`` is the paper's
-    placement it is a variant of (``baseline``, ``sv``, ``se``, ``sl``; None for a peer). Reads every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice
-    counts once (the newest file).
+    placement it is a variant of (``baseline``, ``sv``, ``se``, ``sl``; None for a peer). Reads
+    every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice counts
+    once (the newest file).
     """
     get_domain(env_id)  # validates the id
     if not Path(results_dir).exists():
