@@ -214,7 +214,7 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     beside = {m: m for m in methods if m in paper}
     for m in methods:
         fam = PAPER_PLACEMENT.get(m)
-        if fam in paper and fam not in methods and fam not in beside.values():
+        if fam in paper and fam not in beside.values():  # taken when the plain method has a row
             beside[m] = fam
     for r in rows:
         line = (f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} "
