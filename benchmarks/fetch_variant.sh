@@ -18,6 +18,8 @@
 #   utd2-ln, utd4-ln  ema-random-eps-ln with 2 or 4 gradient steps per env step (gradient_steps=32 or 64
 #                   every 16 env steps; the LayerNorm critics keep a higher update-to-data ratio stable)
 #   deep-utd2-ln    utd2-ln with three hidden layers, net_arch=[256,256,256] (HER baselines' depth)
+#   deep-utd2-ln-wide  deep-utd2-ln with the grasp zone twice as large (--env-set tau_reach=0.04
+#                   tau_below=0.03 tau_above=0.02), the zone under which SV kept the deep baselines' success
 #   tqc-deep-utd2-ln  deep-utd2-ln on TQC (truncated quantile critics, 25 quantiles x 2 critics, top 2 per
 #                   critic dropped; the zoo's Fetch algorithm) instead of SAC
 #   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
@@ -27,9 +29,10 @@
 # on a resume too, where it is saved into the run's config.json.
 set -euo pipefail
 variant=${1:?usage: fetch_variant.sh VARIANT PLACEMENT:SEED:STEPS...}; shift
+envset=""  # domain options (--env-set) go last, after every --set key
 ln="random_eps=0.3 policy_ema=0.995 critic_layer_norm=true"  # ema-random-eps-ln, the base of the later variants (later --set keys win)
 case $variant in
-  hover) extra="--env-set hover=0.04" ;;
+  hover) extra="" envset="--env-set hover=0.04" ;;
   random-eps) extra="random_eps=0.3" ;;
   ema) extra="policy_ema=0.995" ;;
   ema-random-eps) extra="random_eps=0.3 policy_ema=0.995" ;;
@@ -38,11 +41,13 @@ case $variant in
   utd2-ln) extra="$ln gradient_steps=32" ;;
   utd4-ln) extra="$ln gradient_steps=64" ;;
   deep-utd2-ln) extra="$ln gradient_steps=32 net_arch=[256,256,256]" ;;
+  deep-utd2-ln-wide) extra="$ln gradient_steps=32 net_arch=[256,256,256]"
+    envset="--env-set tau_reach=0.04 tau_below=0.03 tau_above=0.02" ;;
   tqc-deep-utd2-ln) extra="$ln gradient_steps=32 net_arch=[256,256,256] algo=tqc" ;;
   sb3-ln) extra="$ln backend=sb3 train_freq=1 gradient_steps=1" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, deep-utd2-ln-wide, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
-  TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra ${EXTRA_SET:-}" \
+  TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra ${EXTRA_SET:-} $envset" \
   RESUME_ARGS="${EXTRA_SET:+--set $EXTRA_SET}" \
   exec bash "$(dirname "$0")/cells.sh" fetch-pick-place "$@"
