@@ -4,6 +4,7 @@
 # queues resume them instead of starting over.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+[ -d benchmarks/resume ] || { echo "no snapshots in benchmarks/resume"; exit 0; }
 find benchmarks/resume -name config.json | while read -r cfg; do
   d=$(dirname "$cfg"); dest=runs/${d#benchmarks/resume/}
   if [ -f "$dest/checkpoint.pt" ] || [ -f "$dest/checkpoint.zip" ]; then
