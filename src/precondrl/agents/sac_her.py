@@ -30,6 +30,9 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   final snapshot is a lottery.
 * ``algo="tqc"`` swaps SAC for TQC (truncated quantile critics; sbx's or sb3-contrib's) behind
   the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
+* ``her_priority="energy"`` replays episodes in proportion to the cube's trajectory energy
+  (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), instead of uniformly: a BN-free
+  change of the replay that applies to every row alike.
 * Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
   beside it, the **action log** (``replay_actions.npz``: the buffer's actions and a digest of the
   rest, about 5 MB at 300k steps). The env is deterministic given its seeds and the actions, so
@@ -98,6 +101,8 @@ class SACHERConfig:
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
     algo: str = "sac"  # "sac", or "tqc": SAC with truncated quantile critics (Kuznetsov et al. 2020; the zoo's Fetch agent)
+    her_priority: str = "uniform"  # "uniform" (HER), or "energy": episodes replayed by trajectory energy (EBP)
+    energy_clip: float = 0.5  # EBP's cap on one transition's energy gain (its Fetch value)
 
     def __post_init__(self) -> None:
         if self.backend not in ("sb3", "sbx"):
@@ -107,6 +112,8 @@ class SACHERConfig:
         if self.algo == "tqc" and self.backend == "sb3" and self.critic_layer_norm:
             raise ValueError("critic_layer_norm with algo='tqc' needs backend='sbx' (sb3-contrib's TQC critic has no "
                              "LayerNorm option); set backend='sbx' or critic_layer_norm=false")
+        if self.her_priority not in ("uniform", "energy"):
+            raise ValueError(f"her_priority must be 'uniform' or 'energy', got {self.her_priority!r}")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
         if not isinstance(self.random_hold, int) or self.random_hold < 1:
@@ -459,6 +466,13 @@ class SACHERAgent:
         from stable_baselines3 import HerReplayBuffer
 
         cfg = self.cfg
+        buffer_class: type[Any] = HerReplayBuffer
+        buffer_kwargs: dict[str, Any] = {"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"}
+        if cfg.her_priority == "energy":
+            from precondrl.agents.her_energy import EnergyHerReplayBuffer
+
+            buffer_class = EnergyHerReplayBuffer
+            buffer_kwargs.update(energy_clip=cfg.energy_clip, priority_seed=cfg.seed)
         policy: Any = "MultiInputPolicy"
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         if cfg.critic_layer_norm:  # sbx has the option; SB3's torch critic gets it from a make_critic hook
@@ -467,8 +481,7 @@ class SACHERAgent:
             else:
                 policy = LayerNormCriticPolicy
         model = sac_class(cfg.backend, cfg.torch_threads, cfg.algo)(
-            policy, self.venv, replay_buffer_class=HerReplayBuffer,
-            replay_buffer_kwargs={"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"},
+            policy, self.venv, replay_buffer_class=buffer_class, replay_buffer_kwargs=buffer_kwargs,
             # a buffer larger than the run never fills: don't allocate (and checkpoint) the empty part
             learning_rate=cfg.learning_rate, buffer_size=min(cfg.buffer_size, cfg.total_steps),
             learning_starts=cfg.learning_starts,
