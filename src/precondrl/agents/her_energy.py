@@ -10,7 +10,9 @@ as in plain HER). Within an episode, transitions are uniform.
 
 The object is read from the observation's ``achieved_goal`` (its first three entries are a
 position in metres, z up), so the prioritisation knows nothing of preconditions or of the BN: it
-is a change of the replay, applied to every row of a benchmark alike.
+is a change of the replay, applied to every row of a benchmark alike. (On Fetch's g*-target rows,
+``se_targets`` and ``sl_targets``, the achieved goal is the gripper's position, so there the energy
+is the gripper's.)
 
 Example:
     >>> from precondrl.agents.her_energy import trajectory_energy
