@@ -5,8 +5,9 @@ the object, and their relabelled goals ("leave the cube where it is") teach litt
 episode with probability proportional to its **trajectory energy**: the sum over its transitions of
 the increase in the object's potential plus kinetic energy (unit mass), each increase clipped to
 ``[0, clip]``. An episode in which the cube is lifted outweighs one in which it is pushed, and one in
-which it never moves is not replayed at all (unless no episode moved it: then sampling is uniform,
-as in plain HER). Within an episode, transitions are uniform.
+which it never moves is all but never replayed (its energy is the simulator's settling jitter,
+~1e-7; if no episode has any energy, sampling is uniform, as in plain HER). Within an episode,
+transitions are uniform.
 
 The object is read from the observation's ``achieved_goal`` (its first three entries are a
 position in metres, z up), so the prioritisation knows nothing of preconditions or of the BN: it
