@@ -60,7 +60,7 @@ def test_episodes_are_replayed_in_proportion_to_their_energy():
     e = buf.episode_energy[:15, 0].reshape(3, 5)
     assert np.all(e == e[:, :1]) and e[0, 0] == 0.0 and 0 < e[1, 0] < e[2, 0]  # one energy per episode
     w = buf.transition_weights()
-    assert w.sum() == pytest.approx(1.0) and np.all(w[:5] == 0) and np.all(w[15:] == 0)
+    assert w.shape == (15, 1) and w.sum() == pytest.approx(1.0) and np.all(w[:5] == 0)  # the filled rows only
     seen = _markers(buf)
     assert 0.0 not in seen  # a cube at rest is never replayed once some episode moved it
     share = np.mean(seen == 2.0)

@@ -93,17 +93,19 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         self.episode_energy[idx, env_idx] = trajectory_energy(positions, dt=self.energy_dt, clip=self.energy_clip)
 
     def transition_weights(self) -> np.ndarray:
-        """Sampling probability of every stored transition, shape ``(buffer_size, n_envs)``.
+        """Sampling probability of every stored transition, shape ``(rows filled so far, n_envs)``.
 
         A transition of episode e weighs ``energy_e ** (1 / (T + 0.01)) / length_e``; invalid ones
         (unfinished or overwritten episodes) weigh 0; all-zero energy falls back to uniform.
         """
-        valid = self.ep_length > 0
+        n = self.buffer_size if self.full else self.pos  # rows beyond pos were never written
+        length = self.ep_length[:n]
+        valid = length > 0
         if not np.any(valid):
             raise RuntimeError("Unable to sample before the end of the first episode: choose learning_starts "
                                "greater than the episode length")
-        w = np.where(valid, self.episode_energy, 0.0) ** (1.0 / (self.energy_temperature + 0.01))
-        w = np.where(valid, w / np.maximum(self.ep_length, 1), 0.0)
+        w = np.where(valid, self.episode_energy[:n], 0.0) ** (1.0 / (self.energy_temperature + 0.01))
+        w = np.where(valid, w / np.maximum(length, 1), 0.0)
         total = w.sum()
         return valid / valid.sum() if total <= 0 else w / total
 
@@ -112,9 +114,9 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         # same split into real and relabelled transitions, with the indices drawn by energy.
         import torch as th
 
-        p = self.transition_weights().ravel()
-        sampled = self.priority_rng.choice(p.size, size=batch_size, replace=True, p=p)
-        batch_idx, env_idx = np.unravel_index(sampled, self.ep_length.shape)
+        w = self.transition_weights()
+        sampled = self.priority_rng.choice(w.size, size=batch_size, replace=True, p=w.ravel())
+        batch_idx, env_idx = np.unravel_index(sampled, w.shape)
         n_virtual = int(self.her_ratio * batch_size)
         real = self._get_real_samples(batch_idx[n_virtual:], env_idx[n_virtual:], env)
         virtual = self._get_virtual_samples(batch_idx[:n_virtual], env_idx[:n_virtual], env)
