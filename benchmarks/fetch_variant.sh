@@ -22,6 +22,7 @@
 #                   tau_below=0.03 tau_above=0.02), the zone under which SV kept the deep baselines' success
 #   deep-utd2-ln-ebp  deep-utd2-ln with energy-based prioritisation of the replay (--set her_priority=energy:
 #                   episodes replayed in proportion to the cube's trajectory energy, EBP, Zhao & Tresp 2018)
+#   deep-utd2-ln-ebp-rank  the same, episodes replayed by the rank of their energy (her_priority=energy_rank)
 #   tqc-deep-utd2-ln  deep-utd2-ln on TQC (truncated quantile critics, 25 quantiles x 2 critics, top 2 per
 #                   critic dropped; the zoo's Fetch algorithm) instead of SAC
 #   sb3-ln          ema-random-eps-ln on SB3's torch SAC with its default schedule (train_freq =
@@ -46,9 +47,10 @@ case $variant in
   deep-utd2-ln-wide) extra="$ln gradient_steps=32 net_arch=[256,256,256]"
     envset="--env-set tau_reach=0.04 tau_below=0.03 tau_above=0.02" ;;
   deep-utd2-ln-ebp) extra="$ln gradient_steps=32 net_arch=[256,256,256] her_priority=energy" ;;
+  deep-utd2-ln-ebp-rank) extra="$ln gradient_steps=32 net_arch=[256,256,256] her_priority=energy_rank" ;;
   tqc-deep-utd2-ln) extra="$ln gradient_steps=32 net_arch=[256,256,256] algo=tqc" ;;
   sb3-ln) extra="$ln backend=sb3 train_freq=1 gradient_steps=1" ;;
-  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, deep-utd2-ln-wide, deep-utd2-ln-ebp, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
+  *) echo "unknown variant '$variant': use hover, random-eps, ema, ema-random-eps, ema-random-eps-ln, ez-ln, utd2-ln, utd4-ln, deep-utd2-ln, deep-utd2-ln-wide, deep-utd2-ln-ebp, deep-utd2-ln-ebp-rank, tqc-deep-utd2-ln or sb3-ln" >&2; exit 2 ;;
 esac
 RUNS=runs/$variant RESULTS=benchmarks/results/$variant \
   TRAIN_ARGS="--set backend=sbx train_freq=16 gradient_steps=16 $extra ${EXTRA_SET:-} $envset" \

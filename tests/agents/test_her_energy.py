@@ -69,6 +69,15 @@ def test_episodes_are_replayed_in_proportion_to_their_energy():
     assert np.array_equal(_markers(_buffer_like(buf, 0)), _markers(_buffer_like(buf, 0)))  # seeded
 
 
+def test_rank_prioritisation_weighs_episodes_by_the_rank_of_their_energy():
+    buf = _buffer(energy_rank=True)
+    for marker, cube in ((0.0, REST), (1.0, _push(0.05)), (2.0, _lift(0.05)), (3.0, _lift(0.05))):
+        _add_episode(buf, marker, cube)
+    w = buf.transition_weights()[:, 0].reshape(4, 5)
+    # dense ranks 0 (rest), 1 (push), 2 (both lifts): the energy's order, not its size
+    assert np.all(w[0] == 0) and np.allclose(w[2] / w[1], 2 ** (1 / 1.01)) and np.allclose(w[2], w[3])
+
+
 def _buffer_like(src: EnergyHerReplayBuffer, seed: int) -> EnergyHerReplayBuffer:
     buf = _buffer(seed)
     for marker, cube in ((0.0, REST), (1.0, _push(0.05)), (2.0, _lift(0.05))):
@@ -94,6 +103,7 @@ def test_bad_energy_settings_are_refused(bad):
 def test_her_priority_is_validated_and_trains_and_resumes_end_to_end(tmp_path):  # sb3; sbx calls the same sample()
     with pytest.raises(ValueError, match="her_priority"):
         SACHERConfig(her_priority="td")
+    assert SACHERConfig(her_priority="energy_rank").her_priority == "energy_rank"
     tiny = dict(total_steps=300, learning_starts=100, batch_size=32, net_arch=(32, 32), buffer_size=2000,
                 eval_every=10**9, checkpoint_every=10**9, random_eps=1.0, her_priority="energy")
     agent = SACHERAgent(lambda: make_env("baseline"), SACHERConfig(**tiny))

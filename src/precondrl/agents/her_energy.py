@@ -60,12 +60,16 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         energy_temperature: episode weights are ``energy ** (1 / (temperature + 0.01))``, as in EBP.
         energy_dt: seconds between two observations (Fetch: 20 substeps x 2 ms = 0.04).
         priority_seed: seed of the generator that draws the minibatch's episodes.
+        energy_rank: weigh an episode by the dense rank of its energy among the stored episodes
+            (0 for the lowest) instead of by the energy itself: EBP's ``rank_method`` option, a far
+            flatter prioritisation (the top episode weighs about twice the average).
 
     Everything else (relabelling, the ``future`` strategy, rewards) is HER's own.
     """
 
     def __init__(self, *args: Any, energy_clip: float = 0.5, energy_temperature: float = 1.0,
-                 energy_dt: float = 0.04, priority_seed: int | None = None, **kwargs: Any) -> None:
+                 energy_dt: float = 0.04, priority_seed: int | None = None, energy_rank: bool = False,
+                 **kwargs: Any) -> None:
         if not energy_clip > 0:
             raise ValueError(f"energy_clip must be > 0 (EBP uses 0.5 on Fetch), got {energy_clip!r}")
         if not energy_temperature >= 0:
@@ -79,7 +83,7 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
                              f"'achieved_goal', but the observation space has {ag!r}; use HerReplayBuffer "
                              "for goals that are not positions")
         self.energy_clip, self.energy_dt = float(energy_clip), float(energy_dt)
-        self.energy_temperature = float(energy_temperature)
+        self.energy_temperature, self.energy_rank = float(energy_temperature), bool(energy_rank)
         self.episode_energy = np.zeros((self.buffer_size, self.n_envs), dtype=np.float64)
         self.priority_rng = np.random.default_rng(priority_seed)
 
@@ -95,8 +99,9 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
     def transition_weights(self) -> np.ndarray:
         """Sampling probability of every stored transition, shape ``(rows filled so far, n_envs)``.
 
-        A transition of episode e weighs ``energy_e ** (1 / (T + 0.01)) / length_e``; invalid ones
-        (unfinished or overwritten episodes) weigh 0; all-zero energy falls back to uniform.
+        A transition of episode e weighs ``score_e ** (1 / (T + 0.01)) / length_e``, the score being
+        the energy (or its dense rank); invalid ones (unfinished or overwritten episodes) weigh 0; all
+        scores 0 fall back to uniform.
         """
         n = self.buffer_size if self.full else self.pos  # rows beyond pos were never written
         length = self.ep_length[:n]
@@ -104,7 +109,10 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         if not np.any(valid):
             raise RuntimeError("Unable to sample before the end of the first episode: choose learning_starts "
                                "greater than the episode length")
-        w = np.where(valid, self.episode_energy[:n], 0.0) ** (1.0 / (self.energy_temperature + 0.01))
+        score = np.where(valid, self.episode_energy[:n], 0.0)
+        if self.energy_rank:
+            score[valid] = np.unique(score[valid], return_inverse=True)[1]
+        w = score ** (1.0 / (self.energy_temperature + 0.01))
         w = np.where(valid, w / np.maximum(length, 1), 0.0)
         total = w.sum()
         return valid / valid.sum() if total <= 0 else w / total

@@ -31,7 +31,8 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
 * ``algo="tqc"`` swaps SAC for TQC (truncated quantile critics; sbx's or sb3-contrib's) behind
   the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
 * ``her_priority="energy"`` replays episodes in proportion to the cube's trajectory energy
-  (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), instead of uniformly: a BN-free
+  (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), ``"energy_rank"`` by its rank,
+  instead of uniformly: a BN-free
   change of the replay that applies to every row alike.
 * Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
   beside it, the **action log** (``replay_actions.npz``: the buffer's actions and a digest of the
@@ -101,7 +102,7 @@ class SACHERConfig:
     policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
     algo: str = "sac"  # "sac", or "tqc": SAC with truncated quantile critics (Kuznetsov et al. 2020; the zoo's Fetch agent)
-    her_priority: str = "uniform"  # "uniform" (HER), or "energy": episodes replayed by trajectory energy (EBP)
+    her_priority: str = "uniform"  # "uniform" (HER); "energy" / "energy_rank": replayed by trajectory energy / its rank (EBP)
     energy_clip: float = 0.5  # EBP's cap on one transition's energy gain (its Fetch value)
 
     def __post_init__(self) -> None:
@@ -112,8 +113,8 @@ class SACHERConfig:
         if self.algo == "tqc" and self.backend == "sb3" and self.critic_layer_norm:
             raise ValueError("critic_layer_norm with algo='tqc' needs backend='sbx' (sb3-contrib's TQC critic has no "
                              "LayerNorm option); set backend='sbx' or critic_layer_norm=false")
-        if self.her_priority not in ("uniform", "energy"):
-            raise ValueError(f"her_priority must be 'uniform' or 'energy', got {self.her_priority!r}")
+        if self.her_priority not in ("uniform", "energy", "energy_rank"):
+            raise ValueError(f"her_priority must be 'uniform', 'energy' or 'energy_rank', got {self.her_priority!r}")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")
         if not isinstance(self.random_hold, int) or self.random_hold < 1:
@@ -468,11 +469,12 @@ class SACHERAgent:
         cfg = self.cfg
         buffer_class: type[Any] = HerReplayBuffer
         buffer_kwargs: dict[str, Any] = {"n_sampled_goal": cfg.n_sampled_goal, "goal_selection_strategy": "future"}
-        if cfg.her_priority == "energy":
+        if cfg.her_priority != "uniform":
             from precondrl.agents.her_energy import EnergyHerReplayBuffer
 
             buffer_class = EnergyHerReplayBuffer
-            buffer_kwargs.update(energy_clip=cfg.energy_clip, priority_seed=cfg.seed)
+            buffer_kwargs.update(energy_clip=cfg.energy_clip, priority_seed=cfg.seed,
+                                 energy_rank=cfg.her_priority == "energy_rank")
         policy: Any = "MultiInputPolicy"
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         if cfg.critic_layer_norm:  # sbx has the option; SB3's torch critic gets it from a make_critic hook
