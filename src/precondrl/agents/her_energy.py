@@ -67,6 +67,8 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
     Everything else (relabelling, the ``future`` strategy, rewards) is HER's own.
     """
 
+    energy_rank: bool = False  # the class default keeps buffers pickled before the option loadable
+
     def __init__(self, *args: Any, energy_clip: float = 0.5, energy_temperature: float = 1.0,
                  energy_dt: float = 0.04, priority_seed: int | None = None, energy_rank: bool = False,
                  **kwargs: Any) -> None:
