@@ -49,14 +49,20 @@ def _add_episode(buf: EnergyHerReplayBuffer, marker: float, cube: np.ndarray) ->
         buf.add(obs, nxt, np.zeros((1, 4), np.float32), np.zeros(1), done, [{"TimeLimit.truncated": bool(done[0])}])
 
 
+def _filled(*cubes: np.ndarray, seed: int = 0, **kw) -> EnergyHerReplayBuffer:
+    """A buffer holding one episode per cube trajectory, episode i marked i in observation[0]."""
+    buf = _buffer(seed, **kw)
+    for marker, cube in enumerate(cubes):
+        _add_episode(buf, float(marker), cube)
+    return buf
+
+
 def _markers(buf: EnergyHerReplayBuffer, n: int = 2000) -> np.ndarray:
     return buf.sample(n).observations["observation"][:, 0].numpy()
 
 
 def test_episodes_are_replayed_in_proportion_to_their_energy():
-    buf = _buffer()
-    for marker, cube in ((0.0, REST), (1.0, _push(0.05)), (2.0, _lift(0.05))):
-        _add_episode(buf, marker, cube)
+    buf = _filled(REST, _push(0.05), _lift(0.05))
     e = buf.episode_energy[:15, 0].reshape(3, 5)
     assert np.all(e == e[:, :1]) and e[0, 0] == 0.0 and 0 < e[1, 0] < e[2, 0]  # one energy per episode
     w = buf.transition_weights()
@@ -66,31 +72,21 @@ def test_episodes_are_replayed_in_proportion_to_their_energy():
     share = np.mean(seen == 2.0)
     expected = e[2, 0] ** (1 / 1.01) / (e[1, 0] ** (1 / 1.01) + e[2, 0] ** (1 / 1.01))
     assert share == pytest.approx(expected, abs=0.04)
-    assert np.array_equal(_markers(_buffer_like(buf, 0)), _markers(_buffer_like(buf, 0)))  # seeded
+    again = (_filled(REST, _push(0.05), _lift(0.05), seed=0) for _ in range(2))
+    assert np.array_equal(*(_markers(b) for b in again))  # seeded
 
 
 def test_rank_prioritisation_weighs_episodes_by_the_rank_of_their_energy():
-    buf = _buffer(energy_rank=True)
-    for marker, cube in ((0.0, REST), (1.0, _push(0.05)), (2.0, _lift(0.05)), (3.0, _lift(0.05))):
-        _add_episode(buf, marker, cube)
+    buf = _filled(REST, _push(0.05), _lift(0.05), _lift(0.05), energy_rank=True)
     w = buf.transition_weights()[:, 0].reshape(4, 5)
     # dense ranks 0 (rest), 1 (push), 2 (both lifts): the energy's order, not its size
     assert np.all(w[0] == 0) and np.allclose(w[2] / w[1], 2 ** (1 / 1.01)) and np.allclose(w[2], w[3])
 
 
-def _buffer_like(src: EnergyHerReplayBuffer, seed: int) -> EnergyHerReplayBuffer:
-    buf = _buffer(seed)
-    for marker, cube in ((0.0, REST), (1.0, _push(0.05)), (2.0, _lift(0.05))):
-        _add_episode(buf, marker, cube)
-    return buf
-
-
 def test_without_any_moving_episode_sampling_is_uniform_and_needs_a_finished_episode():
-    buf = _buffer()
     with pytest.raises(RuntimeError, match="learning_starts"):
-        buf.transition_weights()
-    _add_episode(buf, 0.0, REST)
-    _add_episode(buf, 1.0, REST)
+        _filled().transition_weights()
+    buf = _filled(REST, REST)
     assert set(np.unique(_markers(buf, 500))) == {0.0, 1.0}
 
 

@@ -114,8 +114,7 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         score = np.where(valid, self.episode_energy[:n], 0.0)
         if self.energy_rank:
             score[valid] = np.unique(score[valid], return_inverse=True)[1]
-        w = score ** (1.0 / (self.energy_temperature + 0.01))
-        w = np.where(valid, w / np.maximum(length, 1), 0.0)
+        w = score ** (1.0 / (self.energy_temperature + 0.01)) / np.maximum(length, 1)  # invalid rows: score 0
         total = w.sum()
         return valid / valid.sum() if total <= 0 else w / total
 

@@ -32,8 +32,7 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
 * ``her_priority="energy"`` replays episodes in proportion to the cube's trajectory energy
   (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), ``"energy_rank"`` by its rank,
-  instead of uniformly: a BN-free
-  change of the replay that applies to every row alike.
+  instead of uniformly: a BN-free change of the replay that applies to every row alike.
 * Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
   beside it, the **action log** (``replay_actions.npz``: the buffer's actions and a digest of the
   rest, about 5 MB at 300k steps). The env is deterministic given its seeds and the actions, so
