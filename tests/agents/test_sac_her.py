@@ -1,4 +1,5 @@
 import importlib.util
+import json
 
 import numpy as np
 import pytest
@@ -72,19 +73,60 @@ def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypa
     assert new.ep_start[n, 0] == 300
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_action_log_replays_the_env_resets_of_earlier_resumes_from_the_pickle(tmp_path, monkeypatch, backend):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 800, "checkpoint_every": 320, "eval_every": 10**9,
+                          "random_eps": 0.3, "backend": backend})
+    save = SACHERAgent.save_checkpoint
+
+    def save_then_stop(self):
+        save(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(SACHERAgent, "save_checkpoint", save_then_stop)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):  # killed at 320 (buffer position 319, mid-episode) ...
+        SACHERAgent(lambda: make_env("se"), cfg).learn(run)
+    second = SACHERAgent(lambda: make_env("se"), cfg)
+    with pytest.raises(KeyboardInterrupt):  # ... resumed from the pickle (the env resets) and killed at 640
+        second.learn(run, resume=True)
+    monkeypatch.undo()
+    with np.load(run / ACTION_LOG) as saved:
+        assert saved["resets"].tolist() == [319]
+    (run / "replay_buffer.pkl").unlink()
+    third = SACHERAgent(lambda: make_env("se"), cfg)
+    third.learn(run, resume=True)  # the replay cuts the episode and resets at 319 too, or the digest fails
+    old, new = second.model.replay_buffer, third.model.replay_buffer
+    n = old.pos  # 638: two checkpoints, each inside a step that was not stored
+    assert n == 638 and third.model.num_timesteps == 800
+    for key in old.observations:
+        assert np.array_equal(new.observations[key][:n], old.observations[key][:n])
+    for name in ("actions", "dones", "timeouts", "ep_start"):
+        assert np.array_equal(getattr(new, name)[:n], getattr(old, name)[:n])
+
+
 def test_a_tampered_or_mismatched_action_log_is_refused(tmp_path):
     cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9})
     SACHERAgent(lambda: make_env("se"), cfg).learn(tmp_path / "run")
     run = tmp_path / "run"
     (run / "replay_buffer.pkl").unlink()
     with np.load(run / ACTION_LOG) as data:
-        actions, digest = data["actions"].copy(), data["digest"]
+        actions, digest, fingerprint = data["actions"].copy(), data["digest"], data["fingerprint"]
     np.savez_compressed(run / ACTION_LOG, actions=actions[..., :2], digest=digest)  # another run's log
     with pytest.raises(CheckpointError, match="shape"):
         SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
+    # the same trajectories with other last bits (another CPU): the digest differs, the fingerprint agrees
+    np.savez_compressed(run / ACTION_LOG, actions=actions, digest=np.array("0" * 64), fingerprint=fingerprint)
+    SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
+    check = json.loads((run / "replay_check.json").read_text())
+    assert check["digest_equal"] is False and check["max_observation_drift"] < 1e-6
+    (run / "replay_buffer.pkl").unlink()
     actions[100, 0, 2] = -actions[100, 0, 2]
-    np.savez_compressed(run / ACTION_LOG, actions=actions, digest=digest)
-    with pytest.raises(CheckpointError, match="did not reproduce"):
+    np.savez_compressed(run / ACTION_LOG, actions=actions, digest=digest, fingerprint=fingerprint)
+    with pytest.raises(CheckpointError, match="observations up to"):
+        SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
+    np.savez_compressed(run / ACTION_LOG, actions=actions, digest=digest)  # a log from before fingerprints
+    with pytest.raises(CheckpointError, match="without a fingerprint"):
         SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
     (run / ACTION_LOG).write_bytes(b"not an npz")
     with pytest.raises(CheckpointError, match="corrupt"):

@@ -34,13 +34,17 @@ the BN enters (the env wrapper). Two small hooks, no copied methods:
   (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), ``"energy_rank"`` by its rank,
   instead of uniformly: a BN-free change of the replay that applies to every row alike.
 * Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
-  beside it, the **action log** (``replay_actions.npz``: the buffer's actions and a digest of the
-  rest, about 5 MB at 300k steps). The env is deterministic given its seeds and the actions, so
-  ``learn(resume=True)`` without the pickle rebuilds the buffer by replaying the log through a
-  fresh env (checked against the digest; a mismatch is a :class:`CheckpointError`) and continues
-  from the env state the replay ends in. The log is small enough to commit, so a run can go on
-  in a later checkout (``benchmarks/snapshot_run.sh``). Not for SL: its gripper comes from a head
-  that changes as it learns, so its replay fails the digest check (resume it from the pickle).
+  beside it, the **action log** (``replay_actions.npz``, about 5 MB at 300k steps): the buffer's
+  actions, the positions where a resume from the pickle reset the env, a digest of the rest and a
+  fingerprint (every 5th next observation, float32). The env is deterministic given its seeds and
+  the actions, so ``learn(resume=True)`` without the pickle rebuilds the buffer by replaying the
+  log through a fresh env, resetting it (seeded, as a resume does) where the log says, and goes on
+  from the env state the replay ends in. The replay must match the digest or, where another CPU
+  changes only the last bits, the fingerprint to ``REPLAY_TOLERANCE`` (else a
+  :class:`CheckpointError`); ``replay_check.json`` records which. The log is small enough to
+  commit, so a run can go on in a later checkout (``benchmarks/snapshot_run.sh``). Not for SL: its
+  gripper comes from a head that changes as it learns, so its replay fails the check (resume it
+  from the pickle).
 * :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
   episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
 """
@@ -51,6 +55,7 @@ import hashlib
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass
@@ -67,6 +72,8 @@ from precondrl.agents.runio import atomic_write, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
 ACTION_LOG = "replay_actions.npz"
+REPLAY_TOLERANCE = 1e-5  # how far a replayed observation may be from the logged one: float noise, not drift
+FINGERPRINT_STRIDE = 5  # the log keeps every 5th next observation
 
 __all__ = ["ACTION_LOG", "ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin",
            "SACHERAgent", "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
@@ -334,13 +341,40 @@ def _buffer_digest(buf: Any, n: int) -> str:
     return h.hexdigest()
 
 
-def _write_action_log(path: Path, buf: Any, n: int) -> None:
+def _write_action_log(path: Path, buf: Any, n: int, resets: list[int] | tuple[int, ...] = ()) -> None:
+    """``resets``: buffer positions whose transition began at a seeded env reset that was no episode end.
+
+    Beside the digest the log keeps a fingerprint, every ``FINGERPRINT_STRIDE``-th next observation
+    (float32): on another CPU a replay can differ in the last bits (the digest then fails) and still
+    follow every logged trajectory, which the fingerprint shows.
+    """
     with path.open("wb") as fh:
-        np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)))
+        np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)),
+                            resets=np.asarray([r for r in resets if r < n], dtype=np.int64),
+                            fingerprint=_fingerprint(buf, n))
+
+
+def _fingerprint(buf: Any, n: int) -> np.ndarray:
+    rows = np.unique(np.r_[np.arange(FINGERPRINT_STRIDE - 1, n, FINGERPRINT_STRIDE), max(n - 1, 0)])[:n]
+    return np.concatenate([buf.next_observations[k][rows] for k in sorted(buf.next_observations)],
+                          axis=-1).astype(np.float32)
+
+
+def _logged_resets(path: Path, pos: int) -> list[int]:
+    """The reset positions an action log holds, before buffer position ``pos`` (none in older logs)."""
+    if not path.exists():
+        return []
+    try:
+        with np.load(path) as data:
+            return [int(r) for r in data["resets"] if r < pos] if "resets" in data else []
+    except Exception:  # noqa: BLE001 (a corrupt log only matters to a replay, which reports it)
+        return []
 
 
 def export_action_log(run_dir: str | Path) -> Path:
     """Write a run's action log from its ``replay_buffer.pkl`` (for checkpoints saved before logs existed).
+
+    The pickle does not say where earlier resumes reset the env: the log assumes none did.
 
     Example:
         >>> export_action_log("runs/deep-utd2-ln/fetch-pick-place/baseline-s1")  # doctest: +SKIP
@@ -456,6 +490,7 @@ class SACHERAgent:
         self.model: Any = None
         self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
         self.on_resume: Callable[[Path], None] | None = None  # e.g. restore the SL head
+        self._resets: list[int] = []  # buffer positions where a resume from the pickle reset the env
 
     @property
     def venv(self) -> Any:
@@ -506,7 +541,7 @@ class SACHERAgent:
         if n is None:  # overwritten transitions cannot be replayed
             log.unlink(missing_ok=True)
         else:
-            atomic_write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n))
+            atomic_write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n, self._resets))
         if self.obs_norm is not None:
             obs_norm = self.obs_norm
             atomic_write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
@@ -532,6 +567,8 @@ class SACHERAgent:
         try:
             with np.load(path) as data:
                 actions, digest = data["actions"], str(data["digest"])
+                resets = {int(r) for r in data["resets"]} if "resets" in data else set()
+                fingerprint = data["fingerprint"] if "fingerprint" in data else None
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"action log {str(path)!r} is corrupt: {e}") from e
         model, venv = self.model, self.venv
@@ -540,15 +577,33 @@ class SACHERAgent:
             raise CheckpointError(f"action log {str(path)!r} holds actions of shape {actions.shape[1:]}, this run's "
                                   f"policy acts with {want}: resume with the config the run was trained with")
         model._last_obs = venv.reset()  # noqa: SLF001 (SB3's own rollout state), seeded as at the run's start
-        for a in actions:
+        for i, a in enumerate(actions):
+            if i in resets:  # what a resume from the pickle did here: cut the episode, reset with the run's seed
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # SB3 warns that it truncates the episode
+                    model.replay_buffer.truncate_last_trajectory()
+                venv.seed(model.seed)
+                model._last_obs = venv.reset()  # noqa: SLF001
             new_obs, rewards, dones, infos = venv.step(model.policy.unscale_action(a))
             # SB3's own store (the mixins' hooks would re-derive what the log already holds as executed)
             OffPolicyAlgorithm._store_transition(model, model.replay_buffer, a, new_obs, rewards, dones, infos)  # noqa: SLF001
-        if _buffer_digest(model.replay_buffer, len(actions)) != digest:
-            raise CheckpointError(f"replaying {str(path)!r} did not reproduce the recorded transitions (another "
-                                  "MuJoCo or gymnasium-robotics build, or another env config?): resume from "
+        exact = _buffer_digest(model.replay_buffer, len(actions)) == digest
+        drift = None if fingerprint is None else float(np.abs(
+            _fingerprint(model.replay_buffer, len(actions)) - fingerprint).max(initial=0.0))
+        if not exact and (drift is None or drift > REPLAY_TOLERANCE):
+            raise CheckpointError(f"replaying {str(path)!r} did not reproduce the recorded transitions ("
+                                  + ("a log without a fingerprint" if drift is None else
+                                     f"observations up to {drift:.3g} off, more than {REPLAY_TOLERANCE:g}")
+                                  + "; another MuJoCo or gymnasium-robotics build, another env config, or a log "
+                                  "written before logs recorded where resumes reset the env?): resume from "
                                   "replay_buffer.pkl instead")
-        model.num_timesteps = len(actions) * venv.num_envs  # a step taken after the last stored one is redone
+        if self.run is not None:  # what a resume from this log rests on
+            (self.run / "replay_check.json").write_text(json.dumps(
+                {"transitions": len(actions), "resets": sorted(resets), "digest_equal": exact,
+                 "max_observation_drift": drift}))
+        self._resets = sorted(resets)
+        # a checkpoint is taken inside a step, before it is stored: that step is redone
+        model.num_timesteps = max(len(actions) * venv.num_envs, model.num_timesteps - venv.num_envs)
 
     def load(self, path: str | Path) -> None:
         path = Path(path)
@@ -583,6 +638,9 @@ class SACHERAgent:
                     self.model.load_replay_buffer(buf)
                 except Exception as e:  # noqa: BLE001
                     raise CheckpointError(f"replay buffer {str(buf)!r} is corrupt: {e}") from e
+                # SB3 cuts the buffer's last episode and training resets the env (seeded): log where
+                pos = int(self.model.replay_buffer.pos)
+                self._resets = [*_logged_resets(log, pos), pos]
             elif log.exists():
                 self._replay_action_log(log)
             else:
@@ -593,7 +651,7 @@ class SACHERAgent:
                 self.on_resume(self.run)
             truncate_metrics(self.run / "metrics.jsonl", int(self.model.num_timesteps))
         else:
-            self.model = self._new_model()
+            self.model, self._resets = self._new_model(), []
         rows: list[dict[str, Any]] = []
         fh = (self.run / "metrics.jsonl").open("a") if self.run else None
         remaining = max(0, self.cfg.total_steps - int(self.model.num_timesteps))

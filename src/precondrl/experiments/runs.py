@@ -37,13 +37,28 @@ RESUME_KEYS = frozenset({"checkpoint_every"})  # agent keys a resume may change:
 
 
 def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("precondrl", "numpy", "gymnasium", "minigrid", "torch", "stable-baselines3", "sb3-contrib"):
+    # the CPU and the simulator build too: a Fetch action log replays bit for bit only where both match
+    out = {"python": platform.python_version(), "cpu": _cpu_model()}
+    for pkg in ("precondrl", "numpy", "gymnasium", "minigrid", "torch", "stable-baselines3", "sb3-contrib",
+                "sbx-rl", "jax", "mujoco", "gymnasium-robotics", "torch-geometric"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             pass
     return out
+
+
+def _cpu_model() -> str:
+    """The CPU's name, family and model (``/proc/cpuinfo``), or what ``platform`` knows elsewhere."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            info = dict(line.split(":", 1) for line in fh.read().split("\n\n")[0].splitlines() if ":" in line)
+    except OSError:
+        info = {}
+    info = {k.strip(): v.strip() for k, v in info.items()}
+    if "model name" not in info:
+        return platform.processor() or platform.machine()
+    return f"{info['model name']} (family {info.get('cpu family', '?')}, model {info.get('model', '?')})"
 
 
 def _git_commit() -> str | None:
