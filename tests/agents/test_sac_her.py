@@ -35,17 +35,21 @@ def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
     assert resumed.model.num_timesteps == 400
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypatch, backend):
-    cfg = SACHERConfig(**{**TINY, "total_steps": 400, "checkpoint_every": 320, "eval_every": 10**9,
-                          "random_eps": 0.3, "backend": backend})
+def _kill_after_each_checkpoint(monkeypatch):
     save = SACHERAgent.save_checkpoint
 
-    def save_then_stop(self):  # the run is killed right after its 320-step checkpoint, mid-episode
+    def save_then_stop(self):
         save(self)
         raise KeyboardInterrupt
 
     monkeypatch.setattr(SACHERAgent, "save_checkpoint", save_then_stop)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypatch, backend):
+    cfg = SACHERConfig(**{**TINY, "total_steps": 400, "checkpoint_every": 320, "eval_every": 10**9,
+                          "random_eps": 0.3, "backend": backend})
+    _kill_after_each_checkpoint(monkeypatch)  # the run is killed right after its 320-step checkpoint, mid-episode
     agent = SACHERAgent(lambda: make_env("se"), cfg)
     with pytest.raises(KeyboardInterrupt):
         agent.learn(tmp_path / "run")
@@ -77,13 +81,7 @@ def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypa
 def test_an_action_log_replays_the_env_resets_of_earlier_resumes_from_the_pickle(tmp_path, monkeypatch, backend):
     cfg = SACHERConfig(**{**TINY, "total_steps": 800, "checkpoint_every": 320, "eval_every": 10**9,
                           "random_eps": 0.3, "backend": backend})
-    save = SACHERAgent.save_checkpoint
-
-    def save_then_stop(self):
-        save(self)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(SACHERAgent, "save_checkpoint", save_then_stop)
+    _kill_after_each_checkpoint(monkeypatch)
     run = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):  # killed at 320 (buffer position 319, mid-episode) ...
         SACHERAgent(lambda: make_env("se"), cfg).learn(run)

@@ -51,11 +51,11 @@ def _versions() -> dict[str, str]:
 def _cpu_model() -> str:
     """The CPU's name, family and model (``/proc/cpuinfo``), or what ``platform`` knows elsewhere."""
     try:
-        with open("/proc/cpuinfo") as fh:
-            info = dict(line.split(":", 1) for line in fh.read().split("\n\n")[0].splitlines() if ":" in line)
+        with open("/proc/cpuinfo") as fh:  # the first processor's block
+            pairs = [line.split(":", 1) for line in fh.read().split("\n\n")[0].splitlines() if ":" in line]
     except OSError:
-        info = {}
-    info = {k.strip(): v.strip() for k, v in info.items()}
+        pairs = []
+    info = {k.strip(): v.strip() for k, v in pairs}
     if "model name" not in info:
         return platform.processor() or platform.machine()
     return f"{info['model name']} (family {info.get('cpu family', '?')}, model {info.get('model', '?')})"
