@@ -16,6 +16,10 @@ STATS, the same statistics of the recorded buffer (cube moved, lifted, closer, s
 the rebuilt buffer go into RUN_DIR's action log (the format `--resume` now checks), and the rebuilt buffer
 is saved as RUN_DIR/replay_buffer.pkl, so that `--resume` needs no second replay. Nothing is written if no
 guess is accepted.
+
+STATS must come from the same `replay_stats.py` as the rebuilt buffer's. Session 21's two repairs compared
+the 50-step-block statistics of the version at commit 7d24900; since session 22 `replay_stats.py` cuts
+episodes where the buffer's own `ep_start` says, so check those repairs out at 7d24900 to repeat them.
 """
 
 import json

@@ -15,9 +15,13 @@ buf = pickle.load(open(f"{sys.argv[1]}/replay_buffer.pkl", "rb"))  # noqa: SIM11
 n = buf.buffer_size if buf.full else buf.pos
 ag = buf.observations["achieved_goal"][:n, 0]
 dg = buf.observations["desired_goal"][:n, 0]
-ep = n // 50
-ag = ag[: ep * 50].reshape(ep, 50, 3)
-dg = dg[: ep * 50].reshape(ep, 50, 3)
+# Episodes from the buffer's own bookkeeping, not from 50-step blocks: a resume from the pickle cuts
+# an episode short (49 steps), which would shift every later block by one step.
+length = buf.ep_length[:n, 0]
+starts = np.unique(buf.ep_start[:n, 0][length > 0])  # complete episodes
+idx = np.minimum(starts[:, None] + np.arange(50), (starts + length[starts] - 1)[:, None])
+ag, dg = ag[idx], dg[idx]  # (episodes, 50, 3); a short episode repeats its last step
+ep = len(starts)
 disp = np.linalg.norm(ag - ag[:, :1], axis=-1).max(axis=1)
 lift = (ag[..., 2] - ag[:, :1, 2]).max(1)
 final = np.linalg.norm(ag[:, -1] - dg[:, -1], axis=-1)
