@@ -1,14 +1,19 @@
 """SAC+HER training throughput on FetchPickAndPlace-v4 (SE env), side by side in one process.
 
-Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] > benchmarks/results/fetch-pick-place/throughput.json
+Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] [ROW ...] > benchmarks/results/fetch-pick-place/throughput.json
+(no ROW: every row below)
 
 Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (one gradient step per
-env step, train_freq 1), sbx SAC with the same schedule, and sbx SAC with train_freq = gradient_steps
+env step, train_freq 1; on one torch thread, as every row, and as ``sb3_default_2t`` on torch's own
+default of one thread per core, 2 here), sbx SAC with the same schedule, and sbx SAC with train_freq = gradient_steps
 = 16 (still one gradient step per env step, run as one jitted call). Every row uses the shared
 SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). The last two rows are the apparatus the
 later Fetch results use (fetch_variant.sh): utd2-ln (sbx 16 env steps / 32 gradient steps, LayerNorm
 critics, random_eps 0.3, actor EMA) and deep-utd2-ln (the same with net_arch [256, 256, 256]); they do
-twice the gradient steps per env step of the others. Rows alternate so machine noise hits all of them;
+twice the gradient steps per env step of the others. ``deep_utd2_ln_ebp_rank`` adds rank-based
+energy prioritisation of the HER replay (the apparatus of the latest rows, ``her_priority=energy_rank``)
+and ``sb3_deep_utd2_ln_ebp_rank`` runs that same algorithm and schedule on SB3's torch SAC, so that the
+backend's share of the speed is measured at identical sample efficiency (``_2t``: on 2 torch threads). Rows alternate so machine noise hits all of them;
 each is timed after its own 1,000 warm-up steps (learning_starts) plus 200 trained ones.
 """
 
@@ -23,10 +28,19 @@ from precondrl.domains.fetch import make_env
 
 STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
 REPEATS = int(sys.argv[2]) if len(sys.argv) > 2 else 2
-VARIANTS = {"sb3_default": dict(backend="sb3"), "sbx_1": dict(backend="sbx"),
+VARIANTS = {"sb3_default": dict(backend="sb3"), "sb3_default_2t": dict(backend="sb3", torch_threads=2),
+            "sbx_1": dict(backend="sbx"),
             "sbx_16": dict(backend="sbx", train_freq=16, gradient_steps=16)}
 LN = dict(backend="sbx", train_freq=16, gradient_steps=32, critic_layer_norm=True, random_eps=0.3, policy_ema=0.995)
-VARIANTS |= {"utd2_ln": LN, "deep_utd2_ln": LN | dict(net_arch=(256, 256, 256))}
+DEEP = LN | dict(net_arch=(256, 256, 256))
+VARIANTS |= {"utd2_ln": LN, "deep_utd2_ln": DEEP, "deep_utd2_ln_ebp_rank": DEEP | dict(her_priority="energy_rank"),
+             "sb3_deep_utd2_ln_ebp_rank": DEEP | dict(her_priority="energy_rank", backend="sb3")}
+VARIANTS["sb3_deep_utd2_ln_ebp_rank_2t"] = VARIANTS["sb3_deep_utd2_ln_ebp_rank"] | dict(torch_threads=2)
+if len(sys.argv) > 3:
+    unknown = set(sys.argv[3:]) - set(VARIANTS)
+    if unknown:
+        sys.exit(f"unknown rows {sorted(unknown)}; choose from {sorted(VARIANTS)}")
+    VARIANTS = {k: VARIANTS[k] for k in sys.argv[3:]}
 
 
 def raw_rate(steps: int) -> float:
