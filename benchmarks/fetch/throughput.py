@@ -3,18 +3,19 @@
 Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] [ROW ...] > benchmarks/results/fetch-pick-place/throughput.json
 (no ROW: every row below)
 
-Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (one gradient step per
-env step, train_freq 1; on one torch thread, as every row, and as ``sb3_default_2t`` on torch's own
-default of one thread per core, 2 here), sbx SAC with the same schedule, and sbx SAC with train_freq = gradient_steps
-= 16 (still one gradient step per env step, run as one jitted call). Every row uses the shared
-SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). The last two rows are the apparatus the
-later Fetch results use (fetch_variant.sh): utd2-ln (sbx 16 env steps / 32 gradient steps, LayerNorm
-critics, random_eps 0.3, actor EMA) and deep-utd2-ln (the same with net_arch [256, 256, 256]); they do
-twice the gradient steps per env step of the others. ``deep_utd2_ln_ebp_rank`` adds rank-based
+Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (one gradient step per env
+step, train_freq 1; on one torch thread, as every row, and as ``sb3_default_2t`` on torch's own default
+of one thread per core, 2 here), sbx SAC with the same schedule, and sbx SAC with train_freq =
+gradient_steps = 16 (still one gradient step per env step, run as one jitted call). Every row uses the
+shared SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). The last two rows are the
+apparatus the later Fetch results use (fetch_variant.sh): utd2-ln (sbx 16 env steps / 32 gradient steps,
+LayerNorm critics, random_eps 0.3, actor EMA) and deep-utd2-ln (the same with net_arch [256, 256, 256]);
+they do twice the gradient steps per env step of the others. ``deep_utd2_ln_ebp_rank`` adds rank-based
 energy prioritisation of the HER replay (the apparatus of the latest rows, ``her_priority=energy_rank``)
 and ``sb3_deep_utd2_ln_ebp_rank`` runs that same algorithm and schedule on SB3's torch SAC, so that the
-backend's share of the speed is measured at identical sample efficiency (``_2t``: on 2 torch threads). Rows alternate so machine noise hits all of them;
-each is timed after its own 1,000 warm-up steps (learning_starts) plus 200 trained ones.
+backend's share of the speed is measured at identical sample efficiency (``_2t``: on 2 torch threads).
+Rows alternate so machine noise hits all of them; each is timed after its own 1,000 warm-up steps
+(learning_starts) plus 200 trained ones.
 """
 
 import json
