@@ -7,7 +7,7 @@ Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (o
 step, train_freq 1; on one torch thread, as every row, and as ``sb3_default_2t`` on torch's own default
 of one thread per core, 2 here), sbx SAC with the same schedule, and sbx SAC with train_freq =
 gradient_steps = 16 (still one gradient step per env step, run as one jitted call). Every row uses the
-shared SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). The last two rows are the
+shared SACHERConfig otherwise ([256, 256], batch 256, HER future k=4). Then the
 apparatus the later Fetch results use (fetch_variant.sh): utd2-ln (sbx 16 env steps / 32 gradient steps,
 LayerNorm critics, random_eps 0.3, actor EMA) and deep-utd2-ln (the same with net_arch [256, 256, 256]);
 they do twice the gradient steps per env step of the others. ``deep_utd2_ln_ebp_rank`` adds rank-based
