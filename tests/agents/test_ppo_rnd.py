@@ -138,6 +138,15 @@ def test_checkpoint_resume_and_errors(tmp_path):
         PPORND(se_env, PPORNDConfig(**TINY)).learn(tmp_path / "bad", resume=True)
 
 
+def test_checkpoint_every_counts_updates_and_warns_when_it_looks_like_env_steps(tmp_path):
+    with pytest.raises(ValueError, match="checkpoint_every counts PPO updates"):
+        PPORNDConfig(checkpoint_every=0)
+    a = PPORND(se_env, PPORNDConfig(total_steps=512, seed=0, checkpoint_every=100_000, **TINY))
+    with pytest.warns(UserWarning, match=r"checkpoints only at the end.*checkpoint_every=K // 256"):
+        a.learn(tmp_path / "run")
+    assert (tmp_path / "run" / "checkpoint.pt").exists()  # still written once, at the end
+
+
 def test_needs_flat_box_observations():
     with pytest.raises(ValueError, match="FlatObservation"):
         PPORND(lambda: PreconditionFeatures(Enforcer(KeyDoorLine(), key_door_bn())), PPORNDConfig(**TINY))

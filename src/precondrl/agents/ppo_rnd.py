@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -89,8 +90,14 @@ class PPORNDConfig:
     rollout is then one update stale, which PPO's ratio against the stored behaviour log-probs
     absorbs; same seed, same trajectory"""
     checkpoint_every: int = 25
-    """updates between checkpoints"""
+    """updates between checkpoints (an update is ``n_envs * n_steps`` env steps; SAC and the GNN count
+    env steps instead)"""
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every counts PPO updates between checkpoints and must be an int >= 1, "
+                             f"got {self.checkpoint_every!r}")
 
 
 @dataclass
@@ -355,6 +362,10 @@ class PPORND:
         n, T = cfg.n_envs, cfg.n_steps
         batch = n * T
         n_updates = max(1, cfg.total_steps // batch)
+        if run is not None and cfg.checkpoint_every > n_updates and cfg.checkpoint_every >= batch:
+            warnings.warn(f"checkpoint_every={cfg.checkpoint_every} counts PPO updates ({batch} env steps each), more "
+                          f"than this run's {n_updates}: it checkpoints only at the end. For a checkpoint every K env "
+                          f"steps set checkpoint_every=K // {batch}.", stacklevel=2)
         env_seed = cfg.seed * 10_000 + self.update_idx * n  # fresh seeds after a resume
         rng = np.random.default_rng(cfg.seed + self.update_idx)
         source: _SyncRollouts | _AsyncRollouts  # started first: the worker forks before any writer thread
