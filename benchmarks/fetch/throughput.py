@@ -34,9 +34,10 @@ VARIANTS = {"sb3_default": dict(backend="sb3"), "sb3_default_2t": dict(backend="
             "sbx_16": dict(backend="sbx", train_freq=16, gradient_steps=16)}
 LN = dict(backend="sbx", train_freq=16, gradient_steps=32, critic_layer_norm=True, random_eps=0.3, policy_ema=0.995)
 DEEP = LN | dict(net_arch=(256, 256, 256))
-VARIANTS |= {"utd2_ln": LN, "deep_utd2_ln": DEEP, "deep_utd2_ln_ebp_rank": DEEP | dict(her_priority="energy_rank"),
-             "sb3_deep_utd2_ln_ebp_rank": DEEP | dict(her_priority="energy_rank", backend="sb3")}
-VARIANTS["sb3_deep_utd2_ln_ebp_rank_2t"] = VARIANTS["sb3_deep_utd2_ln_ebp_rank"] | dict(torch_threads=2)
+EBP = DEEP | dict(her_priority="energy_rank")
+VARIANTS |= {"utd2_ln": LN, "deep_utd2_ln": DEEP, "deep_utd2_ln_ebp_rank": EBP,
+             "sb3_deep_utd2_ln_ebp_rank": EBP | dict(backend="sb3"),
+             "sb3_deep_utd2_ln_ebp_rank_2t": EBP | dict(backend="sb3", torch_threads=2)}
 if len(sys.argv) > 3:
     unknown = set(sys.argv[3:]) - set(VARIANTS)
     if unknown:
