@@ -51,7 +51,7 @@ class KeyDoorLine(gym.Env[np.ndarray, int]):
         return self._obs(), float(done), done, self.t >= self.max_steps, {}
 
 
-def key_door_bn() -> PreconditionBN:
+def key_door_bn(pickup_fire_when: str | None = None) -> PreconditionBN:
     return PreconditionBN(
         name="key-door-line",
         n_actions=5,
@@ -64,7 +64,7 @@ def key_door_bn() -> PreconditionBN:
         ],
         subgoals=[Subgoal("key_held", "has_key", latch=True), Subgoal("door_opened", "door_open", latch=True)],
         structural=[
-            StructuralAction("pickup_key", PICKUP, "at_key & ~has_key", serves="key_held"),
+            StructuralAction("pickup_key", PICKUP, "at_key & ~has_key", serves="key_held", fire_when=pickup_fire_when),
             StructuralAction("toggle_door", TOGGLE, "at_door & has_key & ~door_open", serves="door_opened"),
         ],
         navigation=(LEFT, RIGHT),

@@ -1,6 +1,8 @@
 """SV against its own baseline as a paired comparison, episode by episode (ObstructedMaze-1Dlh).
 
-Usage: python benchmarks/minigrid/sv_paired.py RUN_DIR [EPISODES] > paired.json
+Usage: python benchmarks/minigrid/sv_paired.py RUN_DIR [EPISODES [DROP_RULE:DROP_AUTOFIRE [FIRST_SEED]]] > paired.json
+(the BN's ``make_bn`` options, default ``ball_route:ball_beside``; ``local:legal`` is the BN of
+sessions 2-26; episodes use env seeds FIRST_SEED.., default ``EVAL_SEED``)
 
 Every episode is run five times on the same env seed and the same policy draws
 (``run_episodes``' per-episode stream and ``coupled_sample``): as the baseline, as SV without
@@ -22,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from precondrl.domains.obstructed_maze import FlatObservation, make_bn
 from precondrl.experiments.registry import get_domain
 from precondrl.experiments.runs import EVAL_SEED, episode_draws, load_agent
-from precondrl.placements.wrappers import verifier_masks
+from precondrl.placements.wrappers import Verifier, verifier_masks
 
 ACTION_NAMES = ["left", "right", "forward", "pickup", "drop", "toggle", "done"]
 SHOWN = ("front_is_key", "front_is_ball", "front_droppable", "carrying_key", "hands_empty", "door_opened")
@@ -64,14 +67,21 @@ def run(agent: Any, env: Any, seed: int, masked: str | None) -> dict[str, Any]:
 
 def main() -> None:
     run_dir, episodes = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 500
+    drop_rule, drop_autofire = (sys.argv[3] if len(sys.argv) > 3 else "ball_route:ball_beside").split(":")
+    first_seed = int(sys.argv[4]) if len(sys.argv) > 4 else EVAL_SEED
     agent, config = load_agent(run_dir, "sv")
     dom = get_domain(config["env_id"])
-    envs = {p: dom.make_env(p, max_steps=int(config["max_steps"])) for p in ("baseline", "sv_block", "sv")}
-    seeds = [EVAL_SEED + k for k in range(episodes)]
+    bn = make_bn(drop_rule=drop_rule, drop_autofire=drop_autofire)  # type: ignore[arg-type]
+    envs = {p: dom.make_env(p, max_steps=int(config["max_steps"]), bn=bn) for p in ("baseline", "sv_block", "sv")}
+    envs["sv_on_block"] = FlatObservation(Verifier(dom.make_env("raw", max_steps=int(config["max_steps"])), bn,
+                                                   autofire="on_block"))
+    seeds = [first_seed + k for k in range(episodes)]
     base = [run(agent, envs["baseline"], s, masked=None) for s in seeds]
     out: dict[str, Any] = {"run": run_dir, "env_steps": agent.global_step, "episodes": episodes,
-                           "eval_seed": EVAL_SEED, "baseline_success": float(np.mean([b["success"] for b in base]))}
+                           "eval_seed": first_seed, "bn": {"drop_rule": drop_rule, "drop_autofire": drop_autofire},
+                           "baseline_success": float(np.mean([b["success"] for b in base]))}
     for name, placement, masked in (("sv_block", "sv_block", "verifier"), ("sv", "sv", "verifier"),
+                                    ("sv, autofire on_block", "sv_on_block", "verifier"),
                                     ("sv_block, legal redraw", "sv_block", "legal"),
                                     ("sv_block, no-op", "sv_block", None)):
         rows = [run(agent, envs[placement], s, masked=masked) for s in seeds]

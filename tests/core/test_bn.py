@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from toys import key_door_bn
+from toys import PICKUP, key_door_bn
 
 from precondrl import (
     BNValidationError,
@@ -116,6 +116,21 @@ def test_mask_and_explain():
         bn.check_action("1")
 
 
+def test_fire_when_narrows_what_the_gates_fire_not_what_is_legal():
+    bn = key_door_bn(pickup_fire_when="door_open")
+    at_key = np.array([2 / 7, 0, 0], np.float32)
+    ev = bn.evaluate(at_key)
+    assert ev.legal.tolist() == [True, False] and ev.fireable.tolist() == [False, False]
+    assert ev.action_mask[PICKUP]  # legality (masks, blocking) is the rule alone
+    assert bn.evaluate(np.array([2 / 7, 0, 1], np.float32)).fireable.tolist() == [True, False]
+    assert key_door_bn().evaluate(at_key).fireable.tolist() == [True, False]  # no fire_when: fireable = legal
+    assert "fires on its own only when 'door_open', which is false" in str(bn.explain(PICKUP, at_key))
+    assert bn.spec()["structural"]["pickup_key"]["fire_when"] == "door_open"
+    assert ("door_open", "pickup_key") in bn.edges()
+    with pytest.raises(UnknownNameError, match=r"fire_when 'door_opn'.*did you mean 'door_open'"):
+        key_door_bn(pickup_fire_when="door_opn")
+
+
 def test_explain_sees_latches_through_a_tracker_without_advancing_it():
     bn = key_door_bn()
     tracker = bn.new_tracker()
@@ -161,7 +176,8 @@ def random_bn(draw):
     n_struct = draw(st.integers(1, 4))
     ids = [draw(st.integers(1, n_actions - 1)) for _ in range(n_struct)]
     structural = [
-        StructuralAction(f"s{i}", ids[i], expr(pool), serves=draw(st.sampled_from([None] + [g.name for g in subgoals])))
+        StructuralAction(f"s{i}", ids[i], expr(pool), serves=draw(st.sampled_from([None] + [g.name for g in subgoals])),
+                         fire_when=expr(pool) if draw(st.booleans()) else None)
         for i in range(n_struct)
     ]
     nav = [a for a in range(n_actions) if a not in ids]
@@ -196,6 +212,8 @@ def test_batched_and_single_evaluation_agree(bn, data):
             assert be.predicates[i].tolist() == ev.predicates.tolist()
             assert be.subgoals[i].tolist() == ev.subgoals.tolist()
             assert be.legal[i].tolist() == ev.legal.tolist()
+            assert be.fireable[i].tolist() == ev.fireable.tolist()
+            assert not (ev.fireable & ~ev.legal).any()
             assert int(be.active_subgoal[i]) == ev.active_subgoal
             assert be.action_mask[i].tolist() == ev.action_mask.tolist()
             assert ev.action_mask[list(bn.navigation)].all()  # a mask is never empty

@@ -9,7 +9,7 @@ from minigrid.core.world_object import Ball, Box, Door, Key
 from toys import assert_replay_legal, random_episodes
 
 from precondrl import Enforcer, MemoryTracer, Observer, Verifier
-from precondrl.domains.obstructed_maze import ENV_ID, make_bn, make_env
+from precondrl.domains.obstructed_maze import ENV_ID, ball_route, make_bn, make_env
 
 
 class Recorder(gym.Wrapper):
@@ -38,7 +38,8 @@ def _raw(max_steps=576):
 
 def test_bn_matches_the_paper_table():
     bn = make_bn()
-    assert bn.navigation == (0, 1, 2) and len(bn.structural) == 5 and bn.n_predicates == 9
+    assert bn.navigation == (0, 1, 2) and len(bn.structural) == 5 and bn.n_predicates == 10  # Table 2's 9 + ball_beside
+    assert make_bn(drop_rule="local", drop_autofire="legal").n_predicates == 9
     assert {sa.name for sa in bn.structural} == {"toggle_box", "pickup_key", "toggle_door", "drop_key", "pickup_ball"}
     assert bn.inert == (6,) and bn.noop_action == 6
 
@@ -153,27 +154,61 @@ def _reachable(u, blocked=None):
     return seen
 
 
-def test_a_droppable_cell_never_disconnects_the_grid():
-    """Wherever ``front_droppable`` holds, a key on the front cell leaves every other cell reachable."""
+def _ball_cell(u):
+    return next((x, y) for x in range(u.width) for y in range(u.height)
+                if isinstance(u.grid.get(x, y), Ball) and u.grid.get(x, y).color == "blue")
+
+
+def test_a_droppable_cell_never_cuts_the_agent_off_the_ball():
+    """Wherever ``front_droppable`` holds, a key on the front cell leaves the ball reachable (when it
+    was); off a ``ball_route`` (a simple cell) it leaves every other cell reachable too."""
     bn = make_bn()
     env = Enforcer(_raw(), bn)
     rng = np.random.default_rng(2)
-    checked = refused = 0
+    simple = routed = refused = 0
     for ep in range(30):
-        env.reset(seed=300 + ep)
+        obs, _ = env.reset(seed=300 + ep)
         for _ in range(300):
             u = env.unwrapped
             front = tuple(int(v) for v in u.front_pos)
             if u.grid.get(*front) is None:
                 if env.evaluation.values()["front_droppable"]:
-                    assert _reachable(u, blocked=front) == _reachable(u) - {front}, f"seed {300 + ep}"
-                    checked += 1
+                    before, after = _reachable(u), _reachable(u, blocked=front)
+                    cut = _ball_cell(u) in before and _ball_cell(u) not in after
+                    assert not cut, f"seed {300 + ep}: the drop cuts the agent off the ball"
+                    if ball_route(obs["image"]):
+                        routed += 1
+                    else:
+                        assert after == before - {front}, f"seed {300 + ep}"
+                        simple += 1
                 else:
                     refused += 1
+            obs, _, te, tr, _ = env.step(int(rng.integers(3)))
+            if te or tr:
+                break
+    assert simple > 100 and routed > 10 and refused > 100, (simple, routed, refused)
+
+
+def test_local_drop_rule_never_disconnects_the_grid():
+    """``drop_rule="local"`` (sessions 2-26): a droppable cell disconnects nothing at all."""
+    bn = make_bn(drop_rule="local")
+    env = Enforcer(_raw(), bn)
+    rng = np.random.default_rng(2)
+    checked = 0
+    for ep in range(10):
+        env.reset(seed=300 + ep)
+        for _ in range(300):
+            u = env.unwrapped
+            front = tuple(int(v) for v in u.front_pos)
+            if u.grid.get(*front) is None and env.evaluation.values()["front_droppable"]:
+                assert _reachable(u, blocked=front) == _reachable(u) - {front}, f"seed {300 + ep}"
+                checked += 1
             _, _, te, tr, _ = env.step(int(rng.integers(3)))
             if te or tr:
                 break
-    assert checked > 100 and refused > 100
+    assert checked > 50
+    with pytest.raises(ValueError, match="drop_rule"):
+        make_bn(drop_rule="anywhere")
 
 
 def test_drop_is_refused_in_and_in_front_of_a_doorway():
@@ -192,6 +227,31 @@ def test_drop_is_refused_in_and_in_front_of_a_doorway():
     by_wall = img.copy()
     by_wall[4, 4:7, 0] = 2  # a wall along the right: harmless
     assert bn.evaluate({"image": by_wall}).values()["front_droppable"]
+
+
+def test_drop_behind_a_doorway_is_allowed_once_the_ball_is_in_reach():
+    """The converged baseline's drop: in the ball's room, facing back at the doorway it came through."""
+    bn, local = make_bn(), make_bn(drop_rule="local")
+    img = np.zeros((7, 7, 3), dtype=np.uint8)
+    img[..., 0] = 1
+    img[3, 6, 0] = 5  # carrying the key
+    img[:, 4, 0] = 2  # the wall beyond the front cell ...
+    img[3, 4, 0], img[3, 4, 2] = 4, 0  # ... with the open door right beyond it
+    no_ball = bn.evaluate({"image": img}).values()["front_droppable"]
+    assert not no_ball and not local.evaluate({"image": img}).values()["front_droppable"]
+    img[5, 6, 0], img[5, 6, 1] = 6, 2  # the blue ball two cells to the agent's right
+    assert bn.evaluate({"image": img}).values()["front_droppable"]
+    assert not local.evaluate({"image": img}).values()["front_droppable"]
+    walled = img.copy()
+    walled[4, 5:7, 0] = 2  # a wall between the agent and the ball: no route avoids the front cell
+    assert not bn.evaluate({"image": walled}).values()["front_droppable"]
+    unseen = img.copy()
+    unseen[4, 6, 0] = 0  # the cell between them unseen: a route must be seen
+    assert not bn.evaluate({"image": unseen}).values()["front_droppable"]
+    batch = np.stack([img, walled, unseen, img])
+    assert ball_route(batch).tolist() == [True, False, False, True]
+    assert bn.evaluate_batch({"image": batch}).predicates[:, bn.predicate_names.index("front_droppable")].tolist() == [
+        True, False, False, True]
 
 
 def _stages(env, n_actions, episodes=60):

@@ -224,6 +224,25 @@ def test_sv_on_block_mode_fires_only_in_place_of_a_blocked_proposal():
         Verifier(KeyDoorLine(), key_door_bn(), autofire="sometimes")
 
 
+def test_fire_when_holds_back_the_gates_initiative_only():
+    bn = key_door_bn(pickup_fire_when="door_open")  # never true at the key: never auto-picked
+    raw = KeyDoorLine()
+    env = Verifier(raw, bn)
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(RIGHT)  # on the key: the default BN would auto-fire the pickup here
+    assert raw.has_key == 0 and info["precond"]["event"] is None
+    env.step(LEFT)
+    _, _, _, _, info = env.step(PICKUP)  # a legal proposal still passes
+    assert info["precond"]["event"].kind == "fired" and raw.has_key == 1
+    se_raw = KeyDoorLine()
+    se = Enforcer(se_raw, bn)
+    se.reset(seed=0)
+    for _ in range(6):
+        se.step(1)  # SE's own navigation: right, right, ... past the key, which it never picks up
+    assert se_raw.has_key == 0 and PICKUP not in se_raw.received
+
+
 def test_wrappers_record_their_own_arguments_by_reference(tmp_path):
     # gym.make(env.spec) must rebuild the same placement (e.g. SV without auto-firing stays that way),
     # and a user's tracer holding an open file must not be deep-copied
@@ -246,3 +265,10 @@ def test_wrappers_record_their_own_arguments_by_reference(tmp_path):
     assert isinstance(remade_sv, Verifier) and remade_sv._gate.autofire is False
     assert isinstance(remade_se, Enforcer) and remade_se._gate.on_ambiguous == "skip"
     assert remade_sv.tracer is tracer and remade_sv.bn is bn
+
+
+def test_compound_slot_gate_refuses_a_fire_when_it_would_ignore():
+    from precondrl.placements.compound import SlotGate, SlotSpec
+
+    with pytest.raises(BNValidationError, match="fire_when"):
+        SlotGate(key_door_bn(pickup_fire_when="door_open"), SlotSpec("pickup_key", index=0))

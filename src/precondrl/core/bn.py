@@ -103,6 +103,11 @@ class StructuralAction:
         rule: boolean expression over predicate and subgoal names.
         serves: the subgoal this action advances; when set, the gates only auto-fire it while
             that subgoal is the active one (g*).
+        fire_when: optional further condition (an expression like ``rule``) for the gates to
+            fire the action *on their own* (SV on a navigation step, SE, SL's labels): they
+            auto-fire it only where ``rule & fire_when`` holds. Legality (blocking, masks,
+            ``action_masks()``) stays ``rule``. For actions whose effect depends on where they
+            happen, e.g. dropping a key: legal on many cells, worth doing unprompted on few.
     """
 
     name: str
@@ -110,6 +115,7 @@ class StructuralAction:
     rule: str | Rule
     serves: str | None = None
     doc: str = ""
+    fire_when: str | Rule | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +128,7 @@ class Evaluation:
     active_subgoal: int
     key: int
     bn: PreconditionBN = field(repr=False, compare=False)
+    fireable: np.ndarray = field(repr=False)  # legal & fire_when: what the gates may fire on their own
 
     @property
     def bits(self) -> tuple[bool, ...]:
@@ -156,13 +163,17 @@ class Evaluation:
 
 @dataclass(frozen=True)
 class BatchEvaluation:
-    """phi, sigma, rho and g* for N observations: shapes (N, k), (N, m), (N, |A_struct|), (N,)."""
+    """phi, sigma, rho and g* for N observations: shapes (N, k), (N, m), (N, |A_struct|), (N,).
+
+    ``fireable`` (N, |A_struct|): legal and its ``fire_when`` holds (what the gates may auto-fire).
+    """
 
     predicates: np.ndarray
     subgoals: np.ndarray
     legal: np.ndarray
     active_subgoal: np.ndarray
     action_mask: np.ndarray
+    fireable: np.ndarray
 
 
 class SubgoalTracker:
@@ -192,6 +203,7 @@ class Explanation:
     legal: bool
     rules: tuple[tuple[str, str, bool, tuple[tuple[str, bool], ...]], ...]
     active_subgoal: str | None
+    fire_when: tuple[tuple[str, str, bool], ...] = ()  # (action, condition, holds) for actions that have one
 
     def __str__(self) -> str:
         if self.kind == "navigation":
@@ -202,6 +214,8 @@ class Explanation:
         for name, text, ok, lits in self.rules:
             held = ", ".join(f"{n}={'T' if v else 'F'}" for n, v in lits)
             lines.append(f"  {name}: {text!r} is {'true' if ok else 'false'} because {held}")
+        for name, text, ok in self.fire_when:
+            lines.append(f"  {name} fires on its own only when {text!r}, which is {'true' if ok else 'false'}")
         return "\n".join(lines)
 
 
@@ -275,10 +289,12 @@ class PreconditionBN:
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
         self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
         self.rules = tuple(parse_rule(sa.rule) for sa in self.structural)
+        self.fire_rules = tuple(None if sa.fire_when is None else parse_rule(sa.fire_when) for sa in self.structural)
         self._check_rule_names()
         self._subgoal_order = self._topological_subgoals()
         self._compiled_subgoals = tuple(r.compile(self._bit_index) for r in self.subgoal_rules)
         self._compiled_rules = tuple(r.compile(self._bit_index) for r in self.rules)
+        self._compiled_fire = tuple(None if r is None else r.compile(self._bit_index) for r in self.fire_rules)
         self._latch = np.array([g.latch for g in self.subgoals], dtype=bool)
         self._serves = tuple(
             None if sa.serves is None else self.subgoal_names.index(sa.serves) for sa in self.structural
@@ -287,7 +303,8 @@ class PreconditionBN:
         self._base_mask = np.zeros(self.n_actions, dtype=bool)
         self._base_mask[list(self.navigation)] = True
         self._mask_cache: dict[int, np.ndarray] = {}
-        self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int]] = {}
+        self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int,
+                                          np.ndarray]] = {}
         self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
 
     # ---------------------------------------------------------------- validation
@@ -387,13 +404,14 @@ class PreconditionBN:
                         f"subgoal {g.name!r}: rule {str(rule)!r} names {n!r}, which is neither a predicate nor a "
                         f"subgoal{_suggest(n, known)}"
                     )
-        for sa, rule in zip(self.structural, self.rules, strict=True):
-            for n in rule.names():
-                if n not in known:
-                    raise UnknownNameError(
-                        f"structural action {sa.name!r}: rule {str(rule)!r} names {n!r}, which is neither a "
-                        f"predicate nor a subgoal{_suggest(n, known)}"
-                    )
+        for sa, rule, fire in zip(self.structural, self.rules, self.fire_rules, strict=True):
+            for what, r in (("rule", rule), ("fire_when", fire)):
+                for n in r.names() if r is not None else ():
+                    if n not in known:
+                        raise UnknownNameError(
+                            f"structural action {sa.name!r}: {what} {str(r)!r} names {n!r}, which is neither a "
+                            f"predicate nor a subgoal{_suggest(n, known)}"
+                        )
             if sa.serves is not None and sa.serves not in subs:
                 raise UnknownNameError(
                     f"structural action {sa.name!r} serves {sa.serves!r}, which is not a subgoal{_suggest(sa.serves, subs)}"
@@ -457,8 +475,9 @@ class PreconditionBN:
         out = [(p, pr.name) for pr in self.predicates for p in pr.parents]
         for g, r in zip(self.subgoals, self.subgoal_rules, strict=True):
             out += [(n, g.name) for n in sorted(r.names())]
-        for sa, r in zip(self.structural, self.rules, strict=True):
-            out += [(n, sa.name) for n in sorted(r.names())]
+        for sa, r, f in zip(self.structural, self.rules, self.fire_rules, strict=True):
+            names = r.names() | (f.names() if f is not None else set())
+            out += [(n, sa.name) for n in sorted(names)]
         return out
 
     # ---------------------------------------------------------------- evaluation
@@ -478,7 +497,7 @@ class PreconditionBN:
         return out
 
     def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int
+        np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int, np.ndarray
     ]:
         """Subgoals, rho, g* from predicate bits and latches; memoised (a handful of distinct keys)."""
         lat = tuple(bool(x) for x in latched) if latched is not None else ()
@@ -494,13 +513,15 @@ class PreconditionBN:
                 v = True
             bits[k + j] = v
         legal = np.array([f(bits) for f in self._compiled_rules], dtype=bool)
+        fire = np.array([ok and (f is None or f(bits)) for ok, f in zip(legal, self._compiled_fire, strict=True)],
+                        dtype=bool)
         sub = np.array(bits[k:], dtype=bool)
         pred = np.array(pbits, dtype=bool)
-        for a in (legal, sub, pred):
+        for a in (legal, fire, sub, pred):
             a.flags.writeable = False
         unmet = np.flatnonzero(~sub)
         g = int(unmet[0]) if unmet.size else len(self.subgoals)
-        out = (pred, sub, legal, g, pbits + lat, hash((pbits, tuple(bits[k:]))))
+        out = (pred, sub, legal, g, pbits + lat, hash((pbits, tuple(bits[k:]))), fire)
         if len(self._eval_cache) < 65536:
             self._eval_cache[key] = out
         return out
@@ -559,12 +580,12 @@ class PreconditionBN:
             bool(pr.fn(*[vals[i] for i in idx])) for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
         )
         latched = tracker.latched if tracker is not None else None
-        pred, sub, legal, g, _, key = self._from_predicates(pbits, latched)
+        pred, sub, legal, g, _, key, fire = self._from_predicates(pbits, latched)
         new_latched = None
         if latched is not None:
             new_latched = latched | (sub & self._latch)
             new_latched.flags.writeable = False
-        return Evaluation(pred, sub, legal, g, key, self), new_latched, (
+        return Evaluation(pred, sub, legal, g, key, self, fire), new_latched, (
             None if new_latched is None else new_latched.tobytes())
 
     def evaluate_batch(
@@ -597,6 +618,10 @@ class PreconditionBN:
                 v = v | latched[:, j]
             bits[:, k + j] = v
         legal = np.stack([r.evaluate_batch(bits, self._bit_index) for r in self.rules], axis=1)
+        fire = legal.copy()
+        for i, r in enumerate(self.fire_rules):
+            if r is not None:
+                fire[:, i] &= r.evaluate_batch(bits, self._bit_index)
         sub = bits[:, k:]
         if tracker is not None:
             np.logical_or(tracker.latched, sub & self._latch, out=tracker.latched)
@@ -605,7 +630,7 @@ class PreconditionBN:
         mask = np.tile(self._base_mask, (n, 1))
         for a in self.structural_ids:
             mask[:, a] = legal[:, self._struct_action == a].any(axis=1)
-        return BatchEvaluation(bits[:, :k], sub, legal, g, mask)
+        return BatchEvaluation(bits[:, :k], sub, legal, g, mask, fire)
 
     def mask_for_key(self, key: int, legal: np.ndarray) -> np.ndarray:
         hit = self._mask_cache.get(key)
@@ -649,7 +674,9 @@ class PreconditionBN:
             if sa.action == action
         )
         legal = kind == "navigation" or any(ok for _, _, ok, _ in rules)
-        return Explanation(int(action), kind, legal, rules, ev.active_subgoal_name)
+        fire = tuple((sa.name, str(f), f.evaluate(values))
+                     for sa, f in zip(self.structural, self.fire_rules, strict=True) if f is not None and sa.action == action)
+        return Explanation(int(action), kind, legal, rules, ev.active_subgoal_name, fire)
 
     def check_action(self, action: Any) -> int:
         """Validate an env action id and return it as int.
@@ -683,7 +710,8 @@ class PreconditionBN:
             "predicates": {p.name: list(p.parents) for p in self.predicates},
             "subgoals": {g.name: {"rule": str(r), "latch": g.latch} for g, r in zip(self.subgoals, self.subgoal_rules, strict=True)},
             "structural": {
-                sa.name: {"action": sa.action, "rule": str(r), "serves": sa.serves}
-                for sa, r in zip(self.structural, self.rules, strict=True)
+                sa.name: {"action": sa.action, "rule": str(r), "serves": sa.serves,
+                          **({"fire_when": str(f)} if f is not None else {})}
+                for sa, r, f in zip(self.structural, self.rules, self.fire_rules, strict=True)
             },
         }

@@ -29,18 +29,30 @@ States:
 * ``front_ring``: object types of the 3x3 block ``image[2:5, 4:7]`` centred on the front cell: its
   8 neighbours (the cell beyond it is ``[3, 4]``, its sides ``[2, 5]`` and ``[4, 5]``, the agent's
   own cell ``[3, 6]`` and the agent's sides ``[2, 6]`` and ``[4, 6]``).
+* ``sides``: type and colour of the agent's side cells ``image[2, 6]`` and ``image[4, 6]``.
+* ``ball_route``: the blue ball is in view and a path of seen floor and open-door cells leads
+  from the agent's cell to a cell beside the ball without entering the front cell (BFS on the
+  7x7 view; unseen cells count as blocked, so a route is a real one). False when the front cell
+  is not empty (nothing can be dropped there).
 
-Predicates (9):
+Predicates (the paper's 9, and ``ball_beside``):
 * ``front_is_box``: the front cell holds a box.
 * ``front_is_key``: the front cell holds a key.
 * ``front_is_locked_door`` / ``front_is_open_door``: a door in state locked / open in front.
 * ``front_is_ball``: the blue (target) ball is in front.
-* ``front_droppable``: the front cell is empty and a key dropped there cannot disconnect the
-  passable cells (empty floor, doors, the ball, the agent's own cell) around it: its passable 4-neighbours
-  form a single run around its 8 neighbours (a "simple" cell in digital topology), so every path
-  through it can go around it. Beside a wall or in a corner is fine; in front of a doorway, in a
-  corridor or while standing in the doorway (the agent's sides are walls) is not.
+* ``front_droppable``: the front cell is empty and a key dropped there cannot cut the agent off
+  what it still needs. Either (a) the front cell is "simple" (digital topology): its passable
+  4-neighbours (empty floor, doors, the ball, the agent's own cell) form a single run around its
+  8 neighbours, so every path through it can go around it and the drop disconnects nothing
+  (beside a wall or in a corner is fine; in front of a doorway, in a corridor or while standing
+  in the doorway is not); or (b) ``ball_route``: the blue ball is in view and reachable without
+  the front cell, so the key may block a passage the task no longer needs (e.g. the doorway
+  behind the agent once it stands in the ball's room). ``drop_rule="local"`` keeps (a) only (the
+  rule of sessions 2-26).
 * ``carrying_key``, ``carrying_ball``, ``hands_empty``: what the agent carries.
+* ``ball_beside`` (a 10th predicate, beyond the paper's 9, read only by ``drop_key``'s ``fire_when``):
+  the blue ball is in one of the agent's side cells (``image[2, 6]``, ``image[4, 6]``), so after a
+  drop in front one turn faces it.
 
 Subgoals (ordered; latched for the episode because they leave the 7x7 view):
 1. ``box_opened`` = ``front_is_key | carrying_key`` (the key is visible only once the box is opened)
@@ -53,7 +65,10 @@ Structural actions and their rules rho_a:
 * ``toggle_box`` (toggle) = ``front_is_box & ~box_opened``
 * ``pickup_key`` (pickup) = ``front_is_key & hands_empty & ~door_opened`` (never again once the door is open)
 * ``toggle_door`` (toggle) = ``front_is_locked_door & carrying_key`` (an open door is never closed)
-* ``drop_key`` (drop) = ``carrying_key & door_opened & front_droppable``
+* ``drop_key`` (drop) = ``carrying_key & door_opened & front_droppable``; fired on the gates' own
+  initiative (SV on a navigation step, SE, SL's labels) only when also ``ball_beside``. A legal drop
+  the policy proposes always passes; the verifier just does not drop the key for a BN-unaware
+  policy wherever it may, which strands it (it wants the key back, forbidden once the door is open).
 * ``pickup_ball`` (pickup) = ``front_is_ball & hands_empty & door_opened``
 
 Each action serves the subgoal of the same stage, so at most one is consistent with g*.
@@ -73,7 +88,7 @@ import numpy as np
 
 from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 
-__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "FlatObservation", "make_bn", "make_env"]
+__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "DropRule", "FlatObservation", "ball_route", "make_bn", "make_env"]
 
 ENV_ID = "MiniGrid-ObstructedMaze-1Dlh-v0"
 DEFAULT_MAX_STEPS = 576
@@ -112,24 +127,81 @@ def _droppable(front: np.ndarray, ring: np.ndarray) -> np.ndarray:
     return (front[..., 0] == EMPTY) & (runs - lone_corners == 1)
 
 
-def make_bn() -> PreconditionBN:
-    """The precondition BN of ObstructedMaze-1Dlh (paper Table 2): 3 nav, 5 structural, 9 predicates."""
+def _shift_or(a: np.ndarray) -> np.ndarray:
+    """``a`` or'ed with its 4-neighbours on the trailing 7x7 grid axes."""
+    out = a.copy()
+    out[..., 1:, :] |= a[..., :-1, :]
+    out[..., :-1, :] |= a[..., 1:, :]
+    out[..., :, 1:] |= a[..., :, :-1]
+    out[..., :, :-1] |= a[..., :, 1:]
+    return out
+
+
+def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
+    """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
+    t = image[..., 0]
+    ball = (t == BALL) & (image[..., 1] == BLUE)
+    front_empty = t[..., 3, 5] == EMPTY
+    if t.ndim == 2 and not (front_empty and ball.any()):  # the hot single-env path: nothing to search
+        return np.False_
+    passable = (t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))
+    passable[..., 3, 5] = False  # where the key would lie
+    reach = np.zeros_like(passable)
+    reach[..., 3, 6] = True
+    while True:  # breadth-first flood fill, all views at once
+        grown = _shift_or(reach) & passable | reach
+        if (grown == reach).all():
+            break
+        reach = grown
+    return front_empty & (reach & _shift_or(ball)).any(axis=(-2, -1))
+
+
+DropRule = Literal["ball_route", "local"]
+DropAutofire = Literal["ball_beside", "legal"]
+
+
+def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire = "ball_beside") -> PreconditionBN:
+    """The precondition BN of ObstructedMaze-1Dlh (paper Table 2): 3 nav, 5 structural, 9 predicates + 1.
+
+    Args:
+        drop_rule: ``"ball_route"`` (default): a drop is legal on a simple cell or where the ball
+            stays reachable (``front_droppable``, spec card); ``"local"``: on a simple cell only.
+        drop_autofire: ``"ball_beside"`` (default): the gates fire ``drop_key`` on their own only
+            with the ball beside the agent (``fire_when``; adds the predicate ``ball_beside``);
+            ``"legal"``: wherever it is legal (the paper's SV). ``drop_rule="local",
+            drop_autofire="legal"`` is the BN of sessions 2-26.
+    """
+    if drop_rule not in ("ball_route", "local"):
+        raise ValueError(f"unknown drop_rule {drop_rule!r}; use 'ball_route' or 'local'")
+    if drop_autofire not in ("ball_beside", "legal"):
+        raise ValueError(f"unknown drop_autofire {drop_autofire!r}; use 'ball_beside' or 'legal'")
     states = [
         State("front", lambda o: o["image"][..., 3, 5, :], doc="cell in front (type, colour, state)"),
         State("carried", lambda o: o["image"][..., 3, 6, 0], doc="type of the carried object"),
         State("front_ring", lambda o: o["image"][..., 2:5, 4:7, 0], doc="types of the 3x3 block centred on the front cell"),
     ]
+    if drop_rule == "ball_route":
+        states.append(State("ball_route", lambda o: ball_route(o["image"]),
+                            doc="the ball is in view and reachable without the front cell"))
+        droppable = Predicate("front_droppable", ("front", "front_ring", "ball_route"),
+                              lambda f, r, b: _droppable(f, r) | ((f[..., 0] == EMPTY) & b))
+    else:
+        droppable = Predicate("front_droppable", ("front", "front_ring"), _droppable)
     predicates = [
         Predicate("front_is_box", ("front",), lambda f: f[..., 0] == BOX),
         Predicate("front_is_key", ("front",), lambda f: f[..., 0] == KEY),
         Predicate("front_is_locked_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == LOCKED)),
         Predicate("front_is_open_door", ("front",), lambda f: (f[..., 0] == DOOR) & (f[..., 2] == OPEN)),
         Predicate("front_is_ball", ("front",), lambda f: (f[..., 0] == BALL) & (f[..., 1] == BLUE)),
-        Predicate("front_droppable", ("front", "front_ring"), _droppable),
+        droppable,
         Predicate("carrying_key", ("carried",), lambda c: c == KEY),
         Predicate("carrying_ball", ("carried",), lambda c: c == BALL),
         Predicate("hands_empty", ("carried",), lambda c: c == EMPTY),
     ]
+    if drop_autofire == "ball_beside":
+        states.append(State("sides", lambda o: o["image"][..., (2, 4), 6, :2], doc="the agent's side cells (type, colour)"))
+        predicates.append(Predicate("ball_beside", ("sides",),
+                                    lambda c: ((c[..., 0] == BALL) & (c[..., 1] == BLUE)).any(axis=-1)))
     subgoals = [
         Subgoal("box_opened", "front_is_key | carrying_key", latch=True),
         Subgoal("key_held", "carrying_key", latch=True),
@@ -141,7 +213,8 @@ def make_bn() -> PreconditionBN:
         StructuralAction("toggle_box", TOGGLE, "front_is_box & ~box_opened", serves="box_opened"),
         StructuralAction("pickup_key", PICKUP, "front_is_key & hands_empty & ~door_opened", serves="key_held"),
         StructuralAction("toggle_door", TOGGLE, "front_is_locked_door & carrying_key", serves="door_opened"),
-        StructuralAction("drop_key", DROP, "carrying_key & door_opened & front_droppable", serves="key_dropped"),
+        StructuralAction("drop_key", DROP, "carrying_key & door_opened & front_droppable", serves="key_dropped",
+                         fire_when="ball_beside" if drop_autofire == "ball_beside" else None),
         StructuralAction("pickup_ball", PICKUP, "front_is_ball & hands_empty & door_opened", serves="ball_held"),
     ]
     return PreconditionBN(
@@ -154,13 +227,18 @@ def make_bn() -> PreconditionBN:
         navigation=(0, 1, 2),
         noop_action=DONE,
         action_names=ACTION_NAMES,
-        memo_key=_patch_key,
+        memo_key=_route_key if drop_rule == "ball_route" else _patch_key,
     )
 
 
 def _patch_key(obs: Any) -> bytes:
-    """Every state reads the 3x3 patch ``image[2:5, 4:7]`` (front cell, agent's cell, their neighbours)."""
+    """The local states read the 3x3 patch ``image[2:5, 4:7]`` (front cell, agent's cell, their neighbours)."""
     return obs["image"][2:5, 4:7].tobytes()
+
+
+def _route_key(obs: Any) -> tuple[bytes, bool]:
+    """The 3x3 patch and ``ball_route`` (which reads the whole view; cheap unless a ball is in view)."""
+    return obs["image"][2:5, 4:7].tobytes(), bool(ball_route(obs["image"]))
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):

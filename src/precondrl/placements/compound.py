@@ -78,6 +78,9 @@ class SlotGate:
             raise BNValidationError(f"SlotSpec.window must be >= 0, got {slot.window}")
         self.bn, self.slot = bn, slot
         self.i = names.index(slot.structural)
+        if bn.fire_rules[self.i] is not None:
+            raise BNValidationError(f"structural action {slot.structural!r} has a fire_when condition, which the "
+                                    "compound slot gate does not read; express it in SlotSpec's hold/keep or in the rule")
         self.hold = parse_rule(slot.hold)
         self.keep = parse_rule(slot.keep)
         known = set(bn.predicate_names) | set(bn.subgoal_names)

@@ -32,7 +32,8 @@ class Gate:
       * a proposed structural action whose rule is false is blocked (replaced by the BN's
         ``noop_action``, or by the auto-fired action below);
       * when no legal structural action is proposed, the legal structural actions consistent
-        with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
+        with g* (``serves`` unset or equal to g*) whose ``fire_when`` holds are candidates; a
+        unique candidate fires;
       * several candidates: ``on_ambiguous="skip"`` fires none (SV, as in the paper),
         ``"first"`` fires the first in declaration order (SE, whose policy cannot choose);
       * ``autofire=False`` never fires on its own: blocking only (classic shielding);
@@ -54,10 +55,10 @@ class Gate:
         self._cache: dict[tuple[int, int], Decision] = {}
 
     def candidates(self, ev: Evaluation) -> tuple[int, ...]:
-        """Indices of legal structural actions consistent with g*."""
+        """Indices of legal structural actions consistent with g* whose ``fire_when`` holds."""
         g = ev.active_subgoal
         return tuple(
-            i for i, ok in enumerate(ev.legal) if ok and (self.bn._serves[i] is None or self.bn._serves[i] == g)
+            i for i, ok in enumerate(ev.fireable) if ok and (self.bn._serves[i] is None or self.bn._serves[i] == g)
         )
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
