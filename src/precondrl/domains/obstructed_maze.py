@@ -32,8 +32,8 @@ States:
 * ``sides``: type and colour of the agent's side cells ``image[2, 6]`` and ``image[4, 6]``.
 * ``ball_route``: the blue ball is in view and a path of seen floor and open-door cells leads
   from the agent's cell to a cell beside the ball without entering the front cell (BFS on the
-  7x7 view; unseen cells count as blocked, so a route is a real one). False when the front cell
-  is not empty (nothing can be dropped there).
+  7x7 view; unseen cells count as blocked, so a route is a real one). False unless the agent
+  carries something and the front cell is empty (nothing to drop, or nowhere).
 
 Predicates (the paper's 9, and ``ball_beside``):
 * ``front_is_box``: the front cell holds a box.
@@ -140,9 +140,11 @@ def _shift_or(a: np.ndarray) -> np.ndarray:
 def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
     """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
     t = image[..., 0]
+    can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
+    if t.ndim == 2 and not can_drop:  # the hot single-env path: two reads, nothing to search
+        return np.False_
     ball = (t == BALL) & (image[..., 1] == BLUE)
-    front_empty = t[..., 3, 5] == EMPTY
-    if t.ndim == 2 and not (front_empty and ball.any()):  # the hot single-env path: nothing to search
+    if t.ndim == 2 and not ball.any():
         return np.False_
     passable = (t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))
     passable[..., 3, 5] = False  # where the key would lie
@@ -153,7 +155,7 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
         if (grown == reach).all():
             break
         reach = grown
-    return front_empty & (reach & _shift_or(ball)).any(axis=(-2, -1))
+    return can_drop & (reach & _shift_or(ball)).any(axis=(-2, -1))
 
 
 DropRule = Literal["ball_route", "local"]
@@ -236,9 +238,10 @@ def _patch_key(obs: Any) -> bytes:
     return obs["image"][2:5, 4:7].tobytes()
 
 
-def _route_key(obs: Any) -> tuple[bytes, bool]:
-    """The 3x3 patch and ``ball_route`` (which reads the whole view; cheap unless a ball is in view)."""
-    return obs["image"][2:5, 4:7].tobytes(), bool(ball_route(obs["image"]))
+def _route_key(obs: Any) -> bytes | tuple[bytes, bool]:
+    """The 3x3 patch, and ``ball_route`` where it can hold (it reads the whole view)."""
+    patch = obs["image"][2:5, 4:7].tobytes()
+    return (patch, True) if ball_route(obs["image"]) else patch
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):
