@@ -224,7 +224,7 @@ def test_sv_on_block_mode_fires_only_in_place_of_a_blocked_proposal():
         Verifier(KeyDoorLine(), key_door_bn(), autofire="sometimes")
 
 
-def test_fire_when_holds_back_the_gates_initiative_only():
+def test_fire_when_holds_back_the_verifiers_initiative_only():
     bn = key_door_bn(pickup_fire_when="door_open")  # never true at the key: never auto-picked
     raw = KeyDoorLine()
     env = Verifier(raw, bn)
@@ -236,11 +236,11 @@ def test_fire_when_holds_back_the_gates_initiative_only():
     _, _, _, _, info = env.step(PICKUP)  # a legal proposal still passes
     assert info["precond"]["event"].kind == "fired" and raw.has_key == 1
     se_raw = KeyDoorLine()
-    se = Enforcer(se_raw, bn)
+    se = Enforcer(se_raw, bn)  # SE's policy cannot pick up: the BN fires wherever the rule holds
     se.reset(seed=0)
-    for _ in range(6):
-        se.step(1)  # SE's own navigation: right, right, ... past the key, which it never picks up
-    assert se_raw.has_key == 0 and PICKUP not in se_raw.received
+    for _ in range(3):
+        se.step(1)
+    assert se_raw.has_key == 1 and se_raw.received[-1] == PICKUP
 
 
 def test_wrappers_record_their_own_arguments_by_reference(tmp_path):

@@ -103,11 +103,14 @@ class StructuralAction:
         rule: boolean expression over predicate and subgoal names.
         serves: the subgoal this action advances; when set, the gates only auto-fire it while
             that subgoal is the active one (g*).
-        fire_when: optional further condition (an expression like ``rule``) for the gates to
-            fire the action *on their own* (SV on a navigation step, SE, SL's labels): they
-            auto-fire it only where ``rule & fire_when`` holds. Legality (blocking, masks,
-            ``action_masks()``) stays ``rule``. For actions whose effect depends on where they
-            happen, e.g. dropping a key: legal on many cells, worth doing unprompted on few.
+        fire_when: optional further condition (an expression like ``rule``) for the verifier
+            (SV) to fire the action *on its own* for a policy that did not propose it: SV
+            auto-fires it only where ``rule & fire_when`` holds. Legality (blocking, masks,
+            ``action_masks()``) stays ``rule``, and SE and SL's labels fire wherever the rule
+            holds (their policy cannot fire structural actions, so holding one back could leave
+            the task unsolvable). For actions whose effect depends on where they happen, e.g.
+            dropping a key: legal on many cells, worth doing unprompted for a BN-unaware
+            policy on few.
     """
 
     name: str

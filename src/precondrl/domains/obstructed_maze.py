@@ -50,7 +50,7 @@ Predicates (the paper's 9, and ``ball_beside``):
   behind the agent once it stands in the ball's room). ``drop_rule="local"`` keeps (a) only (the
   rule of sessions 2-26).
 * ``carrying_key``, ``carrying_ball``, ``hands_empty``: what the agent carries.
-* ``ball_beside`` (a 10th predicate, beyond the paper's 9, read only by ``drop_key``'s ``fire_when``):
+* ``ball_beside`` (a 10th predicate, beyond the paper's 9, read only by SV, through ``drop_key``'s ``fire_when``):
   the blue ball is in one of the agent's side cells (``image[2, 6]``, ``image[4, 6]``), so after a
   drop in front one turn faces it.
 
@@ -65,10 +65,12 @@ Structural actions and their rules rho_a:
 * ``toggle_box`` (toggle) = ``front_is_box & ~box_opened``
 * ``pickup_key`` (pickup) = ``front_is_key & hands_empty & ~door_opened`` (never again once the door is open)
 * ``toggle_door`` (toggle) = ``front_is_locked_door & carrying_key`` (an open door is never closed)
-* ``drop_key`` (drop) = ``carrying_key & door_opened & front_droppable``; fired on the gates' own
-  initiative (SV on a navigation step, SE, SL's labels) only when also ``ball_beside``. A legal drop
-  the policy proposes always passes; the verifier just does not drop the key for a BN-unaware
-  policy wherever it may, which strands it (it wants the key back, forbidden once the door is open).
+* ``drop_key`` (drop) = ``carrying_key & door_opened & front_droppable``; SV auto-fires it for a
+  policy that did not propose it only when also ``ball_beside`` (``fire_when``). A legal drop the
+  policy proposes always passes; the verifier just does not drop the key for a BN-unaware policy
+  wherever it may, which strands it (it wants the key back, forbidden once the door is open). SE
+  fires it wherever it is legal: with the ball right behind the doorway, no cell puts the ball
+  beside the agent with the front cell free, so SE must drop the key before the doorway.
 * ``pickup_ball`` (pickup) = ``front_is_ball & hands_empty & door_opened``
 
 Each action serves the subgoal of the same stage, so at most one is consistent with g*.
@@ -88,7 +90,8 @@ import numpy as np
 
 from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 
-__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "DropRule", "FlatObservation", "ball_route", "make_bn", "make_env"]
+__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "DropAutofire", "DropRule", "FlatObservation", "ball_route", "make_bn",
+           "make_env"]
 
 ENV_ID = "MiniGrid-ObstructedMaze-1Dlh-v0"
 DEFAULT_MAX_STEPS = 576
@@ -168,9 +171,9 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
     Args:
         drop_rule: ``"ball_route"`` (default): a drop is legal on a simple cell or where the ball
             stays reachable (``front_droppable``, spec card); ``"local"``: on a simple cell only.
-        drop_autofire: ``"ball_beside"`` (default): the gates fire ``drop_key`` on their own only
-            with the ball beside the agent (``fire_when``; adds the predicate ``ball_beside``);
-            ``"legal"``: wherever it is legal (the paper's SV). ``drop_rule="local",
+        drop_autofire: ``"ball_beside"`` (default): SV auto-fires ``drop_key`` only with the ball
+            beside the agent (``fire_when``; adds the predicate ``ball_beside``); ``"legal"``:
+            wherever it is legal (the paper's SV). ``drop_rule="local",
             drop_autofire="legal"`` is the BN of sessions 2-26.
     """
     if drop_rule not in ("ball_route", "local"):

@@ -32,8 +32,10 @@ class Gate:
       * a proposed structural action whose rule is false is blocked (replaced by the BN's
         ``noop_action``, or by the auto-fired action below);
       * when no legal structural action is proposed, the legal structural actions consistent
-        with g* (``serves`` unset or equal to g*) whose ``fire_when`` holds are candidates; a
-        unique candidate fires;
+        with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
+      * ``fire_when=True`` (SV) also requires each action's ``fire_when`` condition: the verifier's
+        initiative for a policy that can fire structural actions itself. SE and SL's labels
+        leave it off: their policy cannot fire them, so the BN must wherever they are legal;
       * several candidates: ``on_ambiguous="skip"`` fires none (SV, as in the paper),
         ``"first"`` fires the first in declaration order (SE, whose policy cannot choose);
       * ``autofire=False`` never fires on its own: blocking only (classic shielding);
@@ -44,7 +46,7 @@ class Gate:
     """
 
     def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip",
-                 autofire: bool | Literal["on_block"] = True) -> None:
+                 autofire: bool | Literal["on_block"] = True, fire_when: bool = False) -> None:
         if on_ambiguous not in ("skip", "first"):
             raise ValueError(f"on_ambiguous must be 'skip' or 'first', got {on_ambiguous!r}")
         if autofire not in (True, False, "on_block"):
@@ -52,14 +54,14 @@ class Gate:
         self.bn = bn
         self.on_ambiguous = on_ambiguous
         self.autofire = autofire
+        self.fire_when = fire_when
         self._cache: dict[tuple[int, int], Decision] = {}
 
     def candidates(self, ev: Evaluation) -> tuple[int, ...]:
-        """Indices of legal structural actions consistent with g* whose ``fire_when`` holds."""
-        g = ev.active_subgoal
-        return tuple(
-            i for i, ok in enumerate(ev.fireable) if ok and (self.bn._serves[i] is None or self.bn._serves[i] == g)
-        )
+        """Indices of legal structural actions consistent with g* (and whose ``fire_when`` holds, if read)."""
+        g, serves = ev.active_subgoal, self.bn._serves
+        ok = ev.fireable if self.fire_when else ev.legal
+        return tuple(i for i, o in enumerate(ok) if o and (serves[i] is None or serves[i] == g))
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         key = (ev.key, proposed)

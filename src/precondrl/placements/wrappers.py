@@ -189,7 +189,8 @@ class Verifier(Observer):
     trace's ``blocked`` count shows it.
 
     ``autofire=False`` only blocks (classic shielding); ``autofire="on_block"`` fires the unique
-    legal candidate only in place of a blocked structural proposal. Auto-firing on a navigation
+    legal candidate only in place of a blocked structural proposal. The verifier auto-fires an
+    action only where its ``fire_when`` condition (if the BN gives one) holds too. Auto-firing on a navigation
     step (the paper's SV, the default) can strand a BN-unaware memoryless policy: on
     ObstructedMaze it drops the key where the baseline never would, the baseline then wants
     the key back, which the BN forbids once the door is open (see benchmarks/README.md).
@@ -209,7 +210,7 @@ class Verifier(Observer):
             )
         gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire, _disable_deepcopy=True)
         super().__init__(env, bn, tracer=tracer)
-        self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire)
+        self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire, fire_when=True)
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         return self._gate.decide(proposed, ev)
