@@ -241,10 +241,15 @@ def _patch_key(obs: Any) -> bytes:
     return obs["image"][2:5, 4:7].tobytes()
 
 
-def _route_key(obs: Any) -> bytes | tuple[bytes, bool]:
-    """The 3x3 patch, and ``ball_route`` where it can hold (it reads the whole view)."""
-    patch = obs["image"][2:5, 4:7].tobytes()
-    return (patch, True) if ball_route(obs["image"]) else patch
+def _route_key(obs: Any) -> bytes:
+    """The 3x3 patch, or the whole view where a drop is possible (``ball_route`` reads all of it).
+
+    The two never collide (27 vs 147 bytes); views recur, so the flood fill runs on a miss only.
+    """
+    img = obs["image"]
+    if img[3, 5, 0] == EMPTY and img[3, 6, 0] != EMPTY:
+        return img.tobytes()
+    return img[2:5, 4:7].tobytes()
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):
