@@ -242,14 +242,22 @@ def _patch_key(obs: Any) -> bytes:
 
 
 def _route_key(obs: Any) -> bytes:
-    """The 3x3 patch, or the whole view where a drop is possible (``ball_route`` reads all of it).
+    """The 3x3 patch, or the whole view where ``ball_route`` can hold (it reads all of it).
 
-    The two never collide (27 vs 147 bytes); views recur, so the flood fill runs on a miss only.
+    The two never collide (27 vs 147 bytes). The whole view is the key only while a drop is
+    possible with the blue ball in view, so its flood fill runs on a memo miss only, rarely.
     """
     img = obs["image"]
-    if img[3, 5, 0] == EMPTY and img[3, 6, 0] != EMPTY:
-        return img.tobytes()
-    return img[2:5, 4:7].tobytes()
+    patch: bytes = img[2:5, 4:7].tobytes()
+    if patch[12] == EMPTY and patch[15] != EMPTY:  # front cell image[3, 5] free, something carried (image[3, 6])
+        view: bytes = img.tobytes()
+        if _BLUE_BALL in view:
+            return view
+    return patch
+
+
+# (type, colour) of the blue ball as consecutive bytes of a view: 6 is never a colour (0-5) or a state (0-2)
+_BLUE_BALL = bytes((BALL, BLUE))
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):

@@ -189,11 +189,12 @@ class Verifier(Observer):
     trace's ``blocked`` count shows it.
 
     ``autofire=False`` only blocks (classic shielding); ``autofire="on_block"`` fires the unique
-    legal candidate only in place of a blocked structural proposal. The verifier auto-fires an
-    action only where its ``fire_when`` condition (if the BN gives one) holds too. Auto-firing on a navigation
-    step (the paper's SV, the default) can strand a BN-unaware memoryless policy: on
-    ObstructedMaze it drops the key where the baseline never would, the baseline then wants
-    the key back, which the BN forbids once the door is open (see benchmarks/README.md).
+    legal candidate only in place of a blocked structural proposal. Auto-firing on a navigation
+    step (the paper's SV, the default) can strand a BN-unaware memoryless policy: an action
+    legal in many places, like dropping a key, fired where the policy never would, leaves it
+    facing a state it never learned (on ObstructedMaze it then wants the key back, which the BN
+    forbids once the door is open). The verifier therefore auto-fires an action only where its
+    ``fire_when`` condition (if the BN gives one) holds too; see benchmarks/README.md.
 
     Raises:
         BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
