@@ -5,6 +5,7 @@ that the raw env can replay exactly the same trajectory.
 """
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,9 @@ from precondrl.placements.wrappers import Enforcer
 
 STEPS = 6000
 dom = get_domain("minigrid-om-1dlh")
-se = Enforcer(dom.make_env("raw"), dom.make_bn())
+# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN of sessions 2-26)
+bn_options = dict(zip(("drop_rule", "drop_autofire"), os.environ["BN"].split(":"), strict=True)) if os.environ.get("BN") else {}
+se = Enforcer(dom.make_env("raw"), dom.make_bn(**bn_options))
 nav = se.bn.navigation
 actions = [int(a) for a in np.random.default_rng(0).integers(len(nav), size=STEPS)]
 seeds = list(range(STEPS + 1))

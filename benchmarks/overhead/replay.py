@@ -17,10 +17,12 @@ from precondrl.placements.wrappers import Enforcer
 
 mode, n = sys.argv[1], int(sys.argv[2])
 dom = get_domain("minigrid-om-1dlh")
+# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN of sessions 2-26)
+bn_options = dict(zip(("drop_rule", "drop_autofire"), os.environ["BN"].split(":"), strict=True)) if os.environ.get("BN") else {}
 plan = json.loads(Path(__file__).with_name("plan.json").read_text())
 seeds, ends = plan["seeds"], set(plan["ends"])
 if mode == "se":
-    env, actions = Enforcer(dom.make_env("raw"), dom.make_bn()), plan["se_actions"][:n]
+    env, actions = Enforcer(dom.make_env("raw"), dom.make_bn(**bn_options)), plan["se_actions"][:n]
 else:
     env, actions = dom.make_env("raw"), plan["executed"][:n]
 warm = int(os.environ.get("WARM", "0"))
