@@ -189,6 +189,22 @@ def test_a_droppable_cell_never_cuts_the_agent_off_the_ball():
     assert simple > 100 and routed > 10 and refused > 100, (simple, routed, refused)
 
 
+def test_ball_route_of_one_view_and_of_a_batch_agree():
+    env = Enforcer(_raw(), make_bn())
+    rng = np.random.default_rng(4)
+    views = []
+    for ep in range(20):
+        obs, _ = env.reset(seed=700 + ep)
+        for _ in range(200):
+            views.append(obs["image"])
+            obs, _, te, tr, _ = env.step(int(rng.integers(3)))
+            if te or tr:
+                break
+    batch = ball_route(np.stack(views))
+    single = [bool(ball_route(v)) for v in views]
+    assert batch.tolist() == single and 5 < sum(single) < len(views)
+
+
 def test_local_drop_rule_never_disconnects_the_grid():
     """``drop_rule="local"`` (sessions 2-26): a droppable cell disconnects nothing at all."""
     bn = make_bn(drop_rule="local")

@@ -144,11 +144,8 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
     """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
     t = image[..., 0]
     can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
-    if t.ndim == 2 and not can_drop:  # the hot single-env path: two reads, nothing to search
-        return np.False_
-    ball = (t == BALL) & (image[..., 1] == BLUE)
-    if t.ndim == 2 and not ball.any():
-        return np.False_
+    if t.ndim == 2:
+        return np.bool_(bool(can_drop) and _route_one(image))
     passable = (t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))
     passable[..., 3, 5] = False  # where the key would lie
     reach = np.zeros_like(passable)
@@ -158,7 +155,38 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
         if (grown == reach).all():
             break
         reach = grown
+    ball = (t == BALL) & (image[..., 1] == BLUE)
     return can_drop & (reach & _shift_or(ball)).any(axis=(-2, -1))
+
+
+# One view as a 49-bit board, bit 7x + y for image[x, y]: y +- 1 is a shift by 1, x +- 1 by 7.
+_FULL = (1 << 49) - 1
+_NOT_Y6 = sum(1 << (7 * x + y) for x in range(7) for y in range(6))
+_NOT_Y0 = sum(1 << (7 * x + y) for x in range(7) for y in range(1, 7))
+_AGENT, _FRONT = 1 << (7 * 3 + 6), 1 << (7 * 3 + 5)
+
+
+def _bits(mask: np.ndarray) -> int:
+    return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
+
+
+def _grow(b: int) -> int:
+    return (((b & _NOT_Y6) << 1) | ((b & _NOT_Y0) >> 1) | (b << 7) | (b >> 7)) & _FULL
+
+
+def _route_one(image: np.ndarray) -> bool:
+    """``ball_route`` of one view by a bitboard flood fill (the hot path: runs on memo misses)."""
+    t = image[..., 0]
+    ball = _bits((t == BALL) & (image[..., 1] == BLUE))
+    if not ball:
+        return False
+    passable = _bits((t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))) & ~_FRONT
+    reach = _AGENT
+    while True:
+        grown = reach | (_grow(reach) & passable)
+        if grown == reach:
+            return bool(reach & _grow(ball))
+        reach = grown
 
 
 DropRule = Literal["ball_route", "local"]
