@@ -111,23 +111,35 @@ _CYCLE = np.array([0, 3, 6, 7, 8, 5, 2, 1])
 _CORNERS = np.array([0, 2, 4, 6])
 
 
+def _simple(p: np.ndarray) -> np.ndarray:
+    """Whether passable 8-cycles ``p`` (..., 8) make the front cell "simple": its passable
+    4-neighbours form one run around the cycle, so every path through it can go around it."""
+    prev, nxt = np.roll(p, 1, axis=-1), np.roll(p, -1, axis=-1)
+    runs = (p & ~prev).sum(axis=-1)
+    runs = np.where(p.all(axis=-1), 1, runs)
+    lone_corners = (p & ~prev & ~nxt)[..., _CORNERS].sum(axis=-1)
+    result: np.ndarray = runs - lone_corners == 1
+    return result
+
+
+# every 8-cycle pattern, bit k = cycle cell k passable -> simple
+_SIMPLE = _simple((np.arange(256)[:, None] >> np.arange(8)) & 1 == 1)
+_WEIGHTS = 1 << np.arange(8)
+
+
 def _droppable(front: np.ndarray, ring: np.ndarray) -> np.ndarray:
     """Front cell empty, and a key on it would leave the passable cells around it connected.
 
     Passable: empty floor, a door or the ball (the target must stay reachable); the agent's own
     cell is passable (it shows the carried object). The front cell is a "simple" cell when its
     passable 4-neighbours form one run around its 8-cycle: then every path through it can go
-    around it, so the drop disconnects nothing.
+    around it, so the drop disconnects nothing (a lookup in the 256 cycle patterns).
     """
     t = ring.reshape(*ring.shape[:-2], 9)
     passable = (t == EMPTY) | (t == DOOR) | (t == BALL)
     passable[..., 5] = True
-    p = passable[..., _CYCLE]
-    prev, nxt = np.roll(p, 1, axis=-1), np.roll(p, -1, axis=-1)
-    runs = (p & ~prev).sum(axis=-1)
-    runs = np.where(p.all(axis=-1), 1, runs)
-    lone_corners = (p & ~prev & ~nxt)[..., _CORNERS].sum(axis=-1)
-    return (front[..., 0] == EMPTY) & (runs - lone_corners == 1)
+    result: np.ndarray = (front[..., 0] == EMPTY) & _SIMPLE[passable[..., _CYCLE] @ _WEIGHTS]
+    return result
 
 
 def _shift_or(a: np.ndarray) -> np.ndarray:
@@ -232,7 +244,7 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
         Predicate("hands_empty", ("carried",), lambda c: c == EMPTY),
     ]
     if drop_autofire == "ball_beside":
-        states.append(State("sides", lambda o: o["image"][..., (2, 4), 6, :2], doc="the agent's side cells (type, colour)"))
+        states.append(State("sides", lambda o: o["image"][..., 2:5:2, 6, :2], doc="the agent's side cells (type, colour)"))
         predicates.append(Predicate("ball_beside", ("sides",),
                                     lambda c: ((c[..., 0] == BALL) & (c[..., 1] == BLUE)).any(axis=-1)))
     subgoals = [
