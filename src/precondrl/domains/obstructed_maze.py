@@ -142,62 +142,42 @@ def _droppable(front: np.ndarray, ring: np.ndarray) -> np.ndarray:
     return result
 
 
-def _shift_or(a: np.ndarray) -> np.ndarray:
-    """``a`` or'ed with its 4-neighbours on the trailing 7x7 grid axes."""
-    out = a.copy()
-    out[..., 1:, :] |= a[..., :-1, :]
-    out[..., :-1, :] |= a[..., 1:, :]
-    out[..., :, 1:] |= a[..., :, :-1]
-    out[..., :, :-1] |= a[..., :, 1:]
-    return out
-
-
-def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
-    """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
-    t = image[..., 0]
-    can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
-    if t.ndim == 2:
-        return np.bool_(bool(can_drop) and _route_one(image))
-    passable = (t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))
-    passable[..., 3, 5] = False  # where the key would lie
-    reach = np.zeros_like(passable)
-    reach[..., 3, 6] = True
-    while True:  # breadth-first flood fill, all views at once
-        grown = _shift_or(reach) & passable | reach
-        if (grown == reach).all():
-            break
-        reach = grown
-    ball = (t == BALL) & (image[..., 1] == BLUE)
-    return can_drop & (reach & _shift_or(ball)).any(axis=(-2, -1))
-
-
-# One view as a 49-bit board, bit 7x + y for image[x, y]: y +- 1 is a shift by 1, x +- 1 by 7.
+# A view as a 49-bit board, bit 7x + y for image[x, y]: y +- 1 is a shift by 1, x +- 1 by 7.
+# Python ints for one view (the hot path), uint64 arrays for a batch: the same flood fill.
 _FULL = (1 << 49) - 1
 _NOT_Y6 = sum(1 << (7 * x + y) for x in range(7) for y in range(6))
 _NOT_Y0 = sum(1 << (7 * x + y) for x in range(7) for y in range(1, 7))
 _AGENT, _FRONT = 1 << (7 * 3 + 6), 1 << (7 * 3 + 5)
 
 
-def _bits(mask: np.ndarray) -> int:
-    return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
+def _bits(mask: np.ndarray) -> Any:
+    """(..., 7, 7) booleans -> 49-bit boards: an int for one view, a uint64 array for a batch."""
+    packed = np.packbits(mask.reshape(*mask.shape[:-2], 49), axis=-1, bitorder="little")
+    if mask.ndim == 2:
+        return int.from_bytes(packed.tobytes(), "little")
+    pad = np.zeros((*packed.shape[:-1], 1), dtype=np.uint8)
+    return np.concatenate([packed, pad], axis=-1).view("<u8")[..., 0]
 
 
-def _grow(b: int) -> int:
+def _grow(b: Any) -> Any:
     return (((b & _NOT_Y6) << 1) | ((b & _NOT_Y0) >> 1) | (b << 7) | (b >> 7)) & _FULL
 
 
-def _route_one(image: np.ndarray) -> bool:
-    """``ball_route`` of one view by a bitboard flood fill (the hot path: runs on memo misses)."""
+def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
+    """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
     t = image[..., 0]
+    can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
+    if t.ndim == 2 and not can_drop:  # the hot single-view path: nothing to drop, or nowhere
+        return np.False_
     ball = _bits((t == BALL) & (image[..., 1] == BLUE))
-    if not ball:
-        return False
-    passable = _bits((t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))) & ~_FRONT
-    reach = _AGENT
-    while True:
+    if t.ndim == 2 and not ball:
+        return np.False_
+    passable = _bits((t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))) & (_FULL ^ _FRONT)
+    reach = _AGENT if t.ndim == 2 else np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
+    while True:  # breadth-first flood fill from the agent's cell, avoiding the front cell
         grown = reach | (_grow(reach) & passable)
-        if grown == reach:
-            return bool(reach & _grow(ball))
+        if np.all(grown == reach):
+            return can_drop & ((reach & _grow(ball)) != 0)
         reach = grown
 
 
