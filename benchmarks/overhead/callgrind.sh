@@ -8,6 +8,8 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 N=${N:-3000}
 export WARM=${WARM:-0}
+# no OpenBLAS worker threads: their idle spinning is counted too and varies from run to run (+-2k / step)
+export OPENBLAS_NUM_THREADS=1
 $PY benchmarks/overhead/plan.py
 declare -A ir
 for mode in raw se; do

@@ -56,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the run in --out from its checkpoint, as it was started (--set takes only "
                         "checkpoint_every)")
     t.add_argument("--max-steps", type=int, default=None, help="env horizon (default: the paper's t_max)")
-    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="agent hyper-parameter overrides")
-    t.add_argument("--env-set", nargs="*", default=[], metavar="KEY=VALUE",
+    t.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
+                   help="agent hyper-parameter overrides (repeatable: --set a=1 --set b=2 = --set a=1 b=2)")
+    t.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="domain options, e.g. Fetch thresholds (--env-set hover=0.04)")
     t.add_argument("--no-progress", action="store_true")
 

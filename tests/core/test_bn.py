@@ -87,6 +87,20 @@ def test_memo_key_skips_the_state_reads_on_a_hit():
     assert a is b and len(reads) == 1 and a.values() == {"p": True, "q": True, "g1": True, "g2": True}
 
 
+def test_a_predicate_runs_once_per_value_of_its_parents():
+    calls = []
+    bn = _bn(
+        states=[State("x", lambda o: o[..., 0]), State("y", lambda o: o[..., 1])],
+        predicates=[Predicate("p", ("x",), lambda x: calls.append("p") or x > 0),
+                    Predicate("q", ("x", "y"), lambda x, y: calls.append("q") or x + y > 1)],
+    )
+    # the states (x, y) change each time, p's parent x twice only
+    seen = [bn.evaluate(np.array([x, y])).values() for x, y in [(1.0, 0.0), (1.0, 1.0), (0.0, 5.0), (1.0, 0.0)]]
+    assert seen[1] == {"p": True, "q": True, "g1": True, "g2": True} and seen[2]["q"] and not seen[2]["p"]
+    assert seen[0] == seen[3] == {"p": True, "q": False, "g1": True, "g2": False}
+    assert calls.count("p") == 2 and calls.count("q") == 3
+
+
 def test_latching_and_active_subgoal():
     bn = _bn()
     tr = bn.new_tracker()

@@ -9,7 +9,7 @@ from minigrid.core.world_object import Ball, Box, Door, Key
 from toys import assert_replay_legal, random_episodes
 
 from precondrl import Enforcer, MemoryTracer, Observer, Verifier
-from precondrl.domains.obstructed_maze import ENV_ID, ball_route, make_bn, make_env
+from precondrl.domains.obstructed_maze import ENV_ID, _patch_key, _route_key, ball_route, make_bn, make_env
 
 
 class Recorder(gym.Wrapper):
@@ -86,8 +86,9 @@ def _effect(name, before, after, reward):
     raise AssertionError(name)
 
 
-def test_memo_key_agrees_with_reading_every_state():
-    fast, full = make_bn(), make_bn()
+@pytest.mark.parametrize("drop_rule", ["ball_route", "local"])
+def test_memo_key_agrees_with_reading_every_state(drop_rule):
+    fast, full = make_bn(drop_rule=drop_rule), make_bn(drop_rule=drop_rule)
     full._memo_key = None  # the same BN evaluated from its states at every step
     env = Observer(_raw(), fast)
     tracker = full.new_tracker()
@@ -103,6 +104,24 @@ def test_memo_key_agrees_with_reading_every_state():
             obs, _, te, tr, _ = env.step(int(rng.integers(7)))
             if te or tr:
                 break
+
+
+def test_memo_keys_are_the_patch_or_the_whole_view():
+    """The byte-range keys equal the array slices they stand for, on real views."""
+    env = Enforcer(_raw(), make_bn())
+    rng, whole = np.random.default_rng(4), 0
+    for ep in range(5):
+        obs, _ = env.reset(seed=700 + ep)
+        for _ in range(300):
+            img = obs["image"]
+            assert _patch_key(obs) == img[2:5, 4:7].tobytes()
+            key = _route_key(obs)
+            whole += key == img.tobytes()
+            assert key in (img.tobytes(), img[2:5, 4:7].tobytes())
+            obs, _, te, tr, _ = env.step(int(rng.integers(3)))
+            if te or tr:
+                break
+    assert whole > 0  # the whole view was the key somewhere (a key carried with the ball in view)
 
 
 def test_rules_are_sound_against_the_real_env():

@@ -187,3 +187,11 @@ def test_fetch_sl_refuses_several_training_envs(tmp_path, capsys):
     assert main(["train", "fetch-pick-place", "--placement", "sl", "--steps", "300", "--out", str(tmp_path / "x"),
                  "--no-progress", *FETCH_TINY, "n_envs=2"]) == 2
     assert "n_envs=1" in capsys.readouterr().err
+
+
+def test_repeated_set_flags_accumulate():
+    from precondrl.cli import build_parser
+
+    args = build_parser().parse_args(["train", ENV, "--set", "async_rollout=true", "--set", "checkpoint_every=100",
+                                      "lr=0.1", "--env-set", "a=1", "--env-set", "b=2"])
+    assert args.set == ["async_rollout=true", "checkpoint_every=100", "lr=0.1"] and args.env_set == ["a=1", "b=2"]

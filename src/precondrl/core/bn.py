@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import operator
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -70,7 +71,12 @@ class State:
 
 @dataclass(frozen=True)
 class Predicate:
-    """A boolean predicate phi_j over its parent states: ``fn(*parent_values) -> bool``."""
+    """A boolean predicate phi_j over its parent states: ``fn(*parent_values) -> bool``.
+
+    ``fn`` must be a pure function of its parents: :meth:`PreconditionBN.evaluate` calls it once per
+    distinct value of its parent states and remembers the result. It must also accept batches
+    (leading axis N) for :meth:`PreconditionBN.evaluate_batch`.
+    """
 
     name: str
     parents: tuple[str, ...]
@@ -222,6 +228,11 @@ class Explanation:
         return "\n".join(lines)
 
 
+def _no_parents(parts: Any) -> tuple[()]:
+    """The memo key of a predicate without parent states (a constant)."""
+    return ()
+
+
 def _suggest(name: str, known: Iterable[str]) -> str:
     close = difflib.get_close_matches(name, list(known), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -289,6 +300,9 @@ class PreconditionBN:
             raise BNValidationError("memo_key sees only the observation, but some states read the env (source='env'); "
                                     "drop memo_key or make those states functions of the observation")
         self._pred_parent_idx = tuple(tuple(self._state_index[p] for p in pr.parents) for pr in self.predicates)
+        # each predicate's memo, keyed by its parents' state bytes (most predicates read one small state)
+        self._pred_key = tuple(operator.itemgetter(*idx) if idx else _no_parents for idx in self._pred_parent_idx)
+        self._pred_memo: tuple[dict[Any, bool], ...] = tuple({} for _ in self.predicates)
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
         self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
         self.rules = tuple(parse_rule(sa.rule) for sa in self.structural)
@@ -572,16 +586,31 @@ class PreconditionBN:
         except TypeError:  # unhashable state values: evaluate without memoisation
             key, hit = None, None
         if hit is None:
-            hit = self._evaluate_uncached(vals, tracker)
+            hit = self._evaluate_uncached(vals, tracker, None if key is None else parts)
             if key is not None and len(self._full_cache) < 65536:
                 self._full_cache[key] = hit
         return hit
 
-    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None) -> tuple[
+    def _predicate_bits(self, vals: list[Any], parts: list[Any] | None) -> tuple[bool, ...]:
+        """phi(s) from the state values; memoised per predicate on its parents' ``parts`` (hashable) if given."""
+        if parts is None:
+            return tuple(bool(pr.fn(*[vals[i] for i in idx]))
+                         for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True))
+        out = []
+        for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, self._pred_memo,
+                                          strict=True):
+            k = get_key(parts)
+            b = memo.get(k)
+            if b is None:
+                b = bool(pr.fn(*[vals[i] for i in idx]))
+                if len(memo) < 65536:
+                    memo[k] = b
+            out.append(b)
+        return tuple(out)
+
+    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None, parts: list[Any] | None) -> tuple[
             Evaluation, np.ndarray | None, bytes | None]:
-        pbits = tuple(
-            bool(pr.fn(*[vals[i] for i in idx])) for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
-        )
+        pbits = self._predicate_bits(vals, parts)
         latched = tracker.latched if tracker is not None else None
         pred, sub, legal, g, _, key, fire = self._from_predicates(pbits, latched)
         new_latched = None

@@ -83,6 +83,7 @@ this env is 288): :func:`make_env` defaults to ``max_steps=576`` and records the
 
 from __future__ import annotations
 
+import operator
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -256,9 +257,17 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
     )
 
 
+# The 3x3 patch image[2:5, 4:7] as byte ranges of the view's bytes (image[x, y, c] is byte 21x + 3y + c):
+# slicing bytes is cheaper than slicing the array (this runs on every step).
+_PATCH = operator.itemgetter(slice(54, 63), slice(75, 84), slice(96, 105))
+_FRONT_TYPE, _CARRIED_TYPE = 78, 81  # bytes of image[3, 5, 0] and image[3, 6, 0]
+# (type, colour) of the blue ball as consecutive bytes of a view: 6 is never a colour (0-5) or a state (0-2)
+_BLUE_BALL = bytes((BALL, BLUE))
+
+
 def _patch_key(obs: Any) -> bytes:
     """The local states read the 3x3 patch ``image[2:5, 4:7]`` (front cell, agent's cell, their neighbours)."""
-    return obs["image"][2:5, 4:7].tobytes()
+    return b"".join(_PATCH(obs["image"].tobytes()))
 
 
 def _route_key(obs: Any) -> bytes:
@@ -267,17 +276,10 @@ def _route_key(obs: Any) -> bytes:
     The two never collide (27 vs 147 bytes). The whole view is the key only while a drop is
     possible with the blue ball in view, so its flood fill runs on a memo miss only, rarely.
     """
-    img = obs["image"]
-    patch: bytes = img[2:5, 4:7].tobytes()
-    if patch[12] == EMPTY and patch[15] != EMPTY:  # front cell image[3, 5] free, something carried (image[3, 6])
-        view: bytes = img.tobytes()
-        if _BLUE_BALL in view:
-            return view
-    return patch
-
-
-# (type, colour) of the blue ball as consecutive bytes of a view: 6 is never a colour (0-5) or a state (0-2)
-_BLUE_BALL = bytes((BALL, BLUE))
+    view: bytes = obs["image"].tobytes()
+    if view[_FRONT_TYPE] == EMPTY and view[_CARRIED_TYPE] != EMPTY and _BLUE_BALL in view:
+        return view
+    return b"".join(_PATCH(view))
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):

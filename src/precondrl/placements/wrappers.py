@@ -71,7 +71,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._episode = -1
         self._reset_seed: int | None = None
         self.episode_counts = EpisodeCounts()
-        self._info_cache: dict[int, dict[str, Any]] = {}
+        self._info_cache: dict[int, tuple[np.ndarray, dict[str, Any]]] = {}
 
     # -- public state
     @property
@@ -136,15 +136,15 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
     def _fill_info(self, info: dict[str, Any], event: TraceEvent | None) -> None:
         ev = self._ev
         assert ev is not None
-        info[MASK_KEY] = ev.action_mask
-        if event is None:  # the common case: one shared, never-mutated dict per BN state
+        if event is None:  # the common case: one shared mask and never-mutated dict per BN state
             cached = self._info_cache.get(ev.key)
             if cached is None:
-                cached = self._info_cache[ev.key] = {
+                cached = self._info_cache[ev.key] = (ev.action_mask, {
                     "active_subgoal": ev.active_subgoal_name, "event": None, "placement": self.placement
-                }
-            info[INFO_KEY] = cached
+                })
+            info[MASK_KEY], info[INFO_KEY] = cached
         else:
+            info[MASK_KEY] = ev.action_mask
             info[INFO_KEY] = {"active_subgoal": ev.active_subgoal_name, "event": event, "placement": self.placement}
 
     def _record(self, proposed: int, d: Decision, ev: Evaluation) -> TraceEvent:
@@ -241,6 +241,10 @@ def verifier_masks(bn: PreconditionBN, action_masks: np.ndarray) -> tuple[np.nda
     return np.asarray(action_masks, dtype=bool) | free, free
 
 
+# equal-hash keys of the navigation lookup that are not indices (a tuple: cheaper than a union per step)
+_NOT_AN_INDEX = (bool, float, np.floating)
+
+
 class Enforcer(Observer):
     """SE: the policy chooses only navigation; the BN fires structural actions by itself.
 
@@ -274,7 +278,7 @@ class Enforcer(Observer):
             hit = self._nav_lut.get(action)
         except TypeError:
             hit = None
-        if hit is not None and not isinstance(action, bool | float | np.floating):
+        if hit is not None and not isinstance(action, _NOT_AN_INDEX):
             return hit
         hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
         return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", hint)]
