@@ -10,6 +10,7 @@ N=${N:-3000}
 export WARM=${WARM:-0}
 # no OpenBLAS worker threads: their idle spinning is counted too and varies from run to run (+-2k / step)
 export OPENBLAS_NUM_THREADS=1
+export PYTHONHASHSEED=0  # string hashes (dict probing) the same in every run
 $PY benchmarks/overhead/plan.py
 declare -A ir
 for mode in raw se; do
