@@ -64,6 +64,7 @@ def main() -> None:
     for name, cells in CONDITIONS.items():
         env = make_env("sv", bn=bn)
         env.env._gate = DropTriggerGate(env, cells)  # FlatObservation -> Verifier
+        env.env.memoize_decisions = False  # the gate reads the view, not only the BN's state
         rows = [run(agent, env, s, "verifier") for s in seeds]
         out[name] = {
             "success": float(np.mean([r["success"] for r in rows])),

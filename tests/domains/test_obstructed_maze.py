@@ -106,7 +106,7 @@ def test_memo_key_agrees_with_reading_every_state(drop_rule):
                 break
 
 
-def test_memo_keys_are_the_patch_or_the_whole_view():
+def test_memo_keys_are_the_local_bytes_or_the_whole_view():
     """The byte-range keys equal the array slices they stand for, on real views."""
     env = Enforcer(_raw(), make_bn())
     rng, whole = np.random.default_rng(4), 0
@@ -114,10 +114,12 @@ def test_memo_keys_are_the_patch_or_the_whole_view():
         obs, _ = env.reset(seed=700 + ep)
         for _ in range(300):
             img = obs["image"]
-            assert _patch_key(obs) == img[2:5, 4:7].tobytes()
+            # patch types, front colour and state, side colours
+            local = img[2:5, 4:7, 0].tobytes() + img[3, 5, 1:].tobytes() + img[2, 6, 1:2].tobytes() + img[4, 6, 1:2].tobytes()
+            assert _patch_key(obs) == local
             key = _route_key(obs)
             whole += key == img.tobytes()
-            assert key in (img.tobytes(), img[2:5, 4:7].tobytes())
+            assert key in (img.tobytes(), local)
             obs, _, te, tr, _ = env.step(int(rng.integers(3)))
             if te or tr:
                 break

@@ -277,7 +277,9 @@ class PreconditionBN:
         if memo_key is not None and not callable(memo_key):
             raise BNValidationError(f"memo_key must be a function of the observation, got {memo_key!r}")
         self._memo_key = memo_key
-        self._key_cache: dict[Any, tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
+        # memo_key(obs) -> evaluation and next latches, one table per latch state (tracker.key; None: no tracker)
+        self._key_cache: dict[bytes | None, dict[Any, tuple[Evaluation, np.ndarray | None, bytes | None]]] = {}
+        self._key_cache_size = 0
         if not isinstance(n_actions, int | np.integer) or n_actions < 1:
             raise BNValidationError(f"n_actions must be a positive int, got {n_actions!r}")
         self.n_actions = int(n_actions)
@@ -555,12 +557,17 @@ class PreconditionBN:
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
         if self._memo_key is not None:
-            fast_key = (self._memo_key(obs), None if tracker is None else tracker.key)
-            hit = self._key_cache.get(fast_key)
+            latch_key = None if tracker is None else tracker.key
+            table = self._key_cache.get(latch_key)
+            if table is None:
+                table = self._key_cache[latch_key] = {}
+            mk = self._memo_key(obs)
+            hit = table.get(mk)
             if hit is None:
                 hit = self._evaluate_states(obs, env, tracker)
-                if len(self._key_cache) < 65536:
-                    self._key_cache[fast_key] = hit
+                if self._key_cache_size < 65536:
+                    table[mk] = hit
+                    self._key_cache_size += 1
         else:
             hit = self._evaluate_states(obs, env, tracker)
         ev, new_latched, new_key = hit

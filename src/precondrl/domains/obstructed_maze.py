@@ -166,10 +166,10 @@ def _grow(b: Any) -> Any:
 
 def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
     """The ``ball_route`` state of one 7x7x3 view or a batch ``(..., 7, 7, 3)``; see the spec card."""
+    if image.ndim == 3 and (image[3, 5, 0] != EMPTY or image[3, 6, 0] == EMPTY):  # one view: nothing to drop, or nowhere
+        return np.False_
     t = image[..., 0]
     can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
-    if t.ndim == 2 and not can_drop:  # the hot single-view path: nothing to drop, or nowhere
-        return np.False_
     ball = _bits((t == BALL) & (image[..., 1] == BLUE))
     if t.ndim == 2 and not ball:
         return np.False_
@@ -257,29 +257,32 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
     )
 
 
-# The 3x3 patch image[2:5, 4:7] as byte ranges of the view's bytes (image[x, y, c] is byte 21x + 3y + c):
-# slicing bytes is cheaper than slicing the array (this runs on every step).
-_PATCH = operator.itemgetter(slice(54, 63), slice(75, 84), slice(96, 105))
+# The bytes of a view (image[x, y, c] is byte 21x + 3y + c) that the local states read: the types of
+# the 3x3 patch image[2:5, 4:7] (front_ring, hence front and carried types), the front cell's colour
+# and state, the side cells' colours. Slicing bytes is cheaper than slicing the array (every step),
+# and leaving the other bytes out (colours and states the BN never reads) makes memo misses rarer.
+_LOCAL = operator.itemgetter(slice(54, 63, 3), slice(75, 84, 3), slice(96, 105, 3), slice(79, 81), slice(61, 62),
+                             slice(103, 104))
 _FRONT_TYPE, _CARRIED_TYPE = 78, 81  # bytes of image[3, 5, 0] and image[3, 6, 0]
 # (type, colour) of the blue ball as consecutive bytes of a view: 6 is never a colour (0-5) or a state (0-2)
 _BLUE_BALL = bytes((BALL, BLUE))
 
 
 def _patch_key(obs: Any) -> bytes:
-    """The local states read the 3x3 patch ``image[2:5, 4:7]`` (front cell, agent's cell, their neighbours)."""
-    return b"".join(_PATCH(obs["image"].tobytes()))
+    """The bytes the local states (``front``, ``carried``, ``front_ring``, ``sides``) read."""
+    return b"".join(_LOCAL(obs["image"].tobytes()))
 
 
 def _route_key(obs: Any) -> bytes:
-    """The 3x3 patch, or the whole view where ``ball_route`` can hold (it reads all of it).
+    """The local states' bytes, or the whole view where ``ball_route`` can hold (it reads all of it).
 
-    The two never collide (27 vs 147 bytes). The whole view is the key only while a drop is
+    The two never collide (13 vs 147 bytes). The whole view is the key only while a drop is
     possible with the blue ball in view, so its flood fill runs on a memo miss only, rarely.
     """
     view: bytes = obs["image"].tobytes()
     if view[_FRONT_TYPE] == EMPTY and view[_CARRIED_TYPE] != EMPTY and _BLUE_BALL in view:
         return view
-    return b"".join(_PATCH(view))
+    return b"".join(_LOCAL(view))
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):

@@ -4,8 +4,10 @@ SE changes the dynamics (it fires structural actions), so a raw env fed the same
 navigation actions would follow other trajectories (other episode lengths, other reset
 counts). To measure only the wrapper's cost, each chunk first runs SE on a seeded random
 navigation sequence, then replays on the raw env exactly the actions SE executed, with the same
-reset seeds at the same steps. Chunks alternate, and the median of the per-chunk ratios is
-reported, which is robust to the noise of a shared machine.
+reset seeds. Both runs go through the same loop (:func:`_run`): the actions SE executed are
+read afterwards from its trace (SE's own record of every structural firing), so no
+bookkeeping is timed on one side only. Chunks alternate, and the median of the per-chunk
+ratios is reported, which is robust to the noise of a shared machine.
 """
 
 from __future__ import annotations
@@ -16,41 +18,46 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from precondrl.core.trace import TraceEvent
 from precondrl.experiments.registry import get_domain
 
 __all__ = ["overhead"]
 
 
-def _run(env: Any, actions: list[int], seeds: list[int], ends: set[int] | None) -> tuple[
-        tuple[float, float], list[int], set[int]]:
-    """Step ``env``; reset with the next seed after an episode end (own ends, or the given ones)."""
-    nav = env.get_wrapper_attr("bn").navigation if ends is None else ()
+def _run(env: Any, actions: list[int], seeds: list[int]) -> tuple[tuple[float, float], list[int]]:
+    """Step ``env`` (resetting with the next seed after each episode end); CPU and wall time, and the ends."""
     env.reset(seed=seeds[0])
-    k, executed, own_ends = 1, [], set()
+    k, ends = 1, []
     t0, w0 = time.process_time(), time.perf_counter()
     for i, a in enumerate(actions):
-        _, _, term, trunc, info = env.step(a)
-        if ends is None:
-            event = info["precond"]["event"]
-            executed.append(event.executed_action if event is not None else nav[a])
-            done = term or trunc
-            if done:
-                own_ends.add(i)
-        else:
-            done = i in ends
-        if done:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            ends.append(i)
             env.reset(seed=seeds[k])
             k += 1
-    return (time.process_time() - t0, time.perf_counter() - w0), executed, own_ends
+    return (time.process_time() - t0, time.perf_counter() - w0), ends
+
+
+def _executed(nav: tuple[int, ...], actions: list[int], seeds: list[int], ends: list[int],
+              events: list[TraceEvent]) -> list[int]:
+    """The env actions SE ran: its navigation actions, except where its trace says otherwise."""
+    out = [nav[a] for a in actions]
+    starts = [0] + [e + 1 for e in ends]
+    episode = {s: j for j, s in enumerate(seeds)}  # the seeds of one chunk are distinct
+    for ev in events:
+        out[starts[episode[ev.reset_seed]] + ev.step] = ev.executed_action
+    return out
 
 
 def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) -> dict[str, Any]:
     """Raw and SE-wrapped steps/s (medians over alternating chunks) and the median ratio."""
     dom = get_domain(env_id)
+    from precondrl.core.trace import MemoryTracer
     from precondrl.placements.wrappers import Enforcer
 
     raw = dom.make_env("raw")
-    se = Enforcer(dom.make_env("raw"), dom.make_bn())
+    trace = MemoryTracer()
+    se = Enforcer(dom.make_env("raw"), dom.make_bn(), tracer=trace)
     rng = np.random.default_rng(seed)
     if not isinstance(se.action_space, gym.spaces.Discrete):
         raise TypeError(f"overhead times discrete navigation spaces; {env_id!r} has {se.action_space!r}")
@@ -59,8 +66,12 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     for r in range(repeats):
         actions = [int(a) for a in rng.integers(n_nav, size=steps)]
         seeds = list(range(seed * 1_000_000 + r * steps, seed * 1_000_000 + (r + 1) * steps + 1))
-        ts, executed, ends = _run(se, actions, seeds, None)
-        tr, _, _ = _run(raw, executed, seeds, ends)
+        trace.events.clear()
+        ts, ends = _run(se, actions, seeds)
+        tr, raw_ends = _run(raw, _executed(se.bn.navigation, actions, seeds, ends, trace.events), seeds)
+        if raw_ends != ends:
+            raise RuntimeError(f"{env_id}: the raw replay of SE's executed actions ended episodes at steps {raw_ends}, "
+                               f"SE at {ends}; the env is not deterministic given seed and actions")
         t_se.append(ts)
         t_raw.append(tr)
     cpu_raw, cpu_se = np.array([t[0] for t in t_raw]), np.array([t[0] for t in t_se])

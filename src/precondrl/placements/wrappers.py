@@ -20,7 +20,7 @@ Example:
 
 from __future__ import annotations
 
-from typing import Any, Literal, SupportsFloat
+from typing import Any, Literal, NamedTuple, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -34,6 +34,15 @@ __all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Observer", "PreconditionFeatures
 
 INFO_KEY = "precond"
 MASK_KEY = "action_mask"
+
+
+class _Node(NamedTuple):
+    """What a wrapper caches per BN state (``Evaluation.key``): shared, never mutated."""
+
+    ev: Evaluation
+    mask: np.ndarray  # info["action_mask"]
+    info: dict[str, Any]  # info["precond"] of a step without an event
+    decisions: dict[int, Decision]  # policy action -> decision, filled as actions are seen
 
 
 class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
@@ -66,20 +75,20 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self.tracer = tracer
         self._rule_text = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True)}  # for traces
         self._tracker = bn.new_tracker()
-        self._ev: Evaluation | None = None
+        self._node: _Node | None = None
+        self._nodes: dict[int, _Node] = {}
         self._step = 0
         self._episode = -1
         self._reset_seed: int | None = None
         self.episode_counts = EpisodeCounts()
-        self._info_cache: dict[int, tuple[np.ndarray, dict[str, Any]]] = {}
 
     # -- public state
     @property
     def evaluation(self) -> Evaluation:
         """The BN's evaluation of the current observation."""
-        if self._ev is None:
+        if self._node is None:
             raise gym.error.ResetNeeded("call reset() before reading the BN evaluation")
-        return self._ev
+        return self._node.ev
 
     def action_masks(self) -> np.ndarray:
         """Legal env actions now (navigation always, structural iff its rule holds, inert never).
@@ -89,9 +98,12 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         """
         return self.evaluation.action_mask.copy()
 
-    # -- hooks for subclasses
+    # -- hooks for subclasses (their results are memoised per BN state and policy action, see step)
+    memoize_decisions = True
+    """False when :meth:`decide` reads more than the evaluation's predicate/subgoal state."""
+
     def policy_to_env(self, action: Any) -> int:
-        """Map the policy's action to an env action id (identity here)."""
+        """Map the policy's action to an env action id (identity here); raise on an invalid one."""
         return self.bn.check_action(action)
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
@@ -112,40 +124,55 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._step = 0
         self._episode += 1
         self.episode_counts = EpisodeCounts()
-        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
-        self._fill_info(info, None)
+        node = self._node = self._node_of(self.bn.evaluate(obs, env=self.env, tracker=self._tracker))
+        info[MASK_KEY], info[INFO_KEY] = node.mask, node.info
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        ev = self._ev
-        if ev is None:
+        # The hot path is kept short on purpose (the BN's overhead is a measured target): one dict
+        # lookup for the decision, the BN's memo, one dict lookup for the next state's node.
+        node = self._node
+        if node is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        proposed = self.policy_to_env(action)
-        d = self.decide(proposed, ev)
+        try:  # a valid action seen before in this BN state; hash-equal keys (1, 1.0, np.int64(1)) map alike
+            d = node.decisions.get(action)
+        except TypeError:  # unhashable (e.g. a 0-d array): validated below
+            d = None
+        if d is None:
+            d = self._decision(action, node)
         obs, reward, terminated, truncated, info = self.env.step(d.executed)
-        event = None
-        if d.kind is not None:
-            event = self._record(proposed, d, ev)
+        # (events are rare: the proposal is mapped again rather than memoised with the decision)
+        event = None if d.kind is None else self._record(self.policy_to_env(action), d, node.ev)
         self._step += 1
-        self._ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
-        self._fill_info(info, event)
+        ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
+        node = self._nodes.get(ev.key) or self._node_of(ev)
+        self._node = node
+        if event is None:
+            info[MASK_KEY], info[INFO_KEY] = node.mask, node.info
+        else:
+            info[MASK_KEY] = node.mask
+            info[INFO_KEY] = {**node.info, "event": event}
         if terminated or truncated:
             info[INFO_KEY] = {**info[INFO_KEY], "episode": dict(self.episode_counts)}
         return obs, reward, terminated, truncated, info
 
-    def _fill_info(self, info: dict[str, Any], event: TraceEvent | None) -> None:
-        ev = self._ev
-        assert ev is not None
-        if event is None:  # the common case: one shared mask and never-mutated dict per BN state
-            cached = self._info_cache.get(ev.key)
-            if cached is None:
-                cached = self._info_cache[ev.key] = (ev.action_mask, {
-                    "active_subgoal": ev.active_subgoal_name, "event": None, "placement": self.placement
-                })
-            info[MASK_KEY], info[INFO_KEY] = cached
-        else:
-            info[MASK_KEY] = ev.action_mask
-            info[INFO_KEY] = {"active_subgoal": ev.active_subgoal_name, "event": event, "placement": self.placement}
+    def _node_of(self, ev: Evaluation) -> _Node:
+        """This wrapper's node for the BN state of ``ev`` (created on first sight)."""
+        node = self._nodes.get(ev.key)
+        if node is None:
+            node = _Node(ev, ev.action_mask, {"active_subgoal": ev.active_subgoal_name, "event": None,
+                                              "placement": self.placement}, {})
+            if len(self._nodes) < 65536:
+                self._nodes[ev.key] = node
+        return node
+
+    def _decision(self, action: Any, node: _Node) -> Decision:
+        """Validate a policy action, decide it in ``node``'s state and memoise the decision."""
+        proposed = self.policy_to_env(action)
+        d = self.decide(proposed, node.ev)
+        if self.memoize_decisions:
+            node.decisions[int(action)] = d  # validated above
+        return d
 
     def _record(self, proposed: int, d: Decision, ev: Evaluation) -> TraceEvent:
         counts = self.episode_counts
@@ -241,10 +268,6 @@ def verifier_masks(bn: PreconditionBN, action_masks: np.ndarray) -> tuple[np.nda
     return np.asarray(action_masks, dtype=bool) | free, free
 
 
-# equal-hash keys of the navigation lookup that are not indices (a tuple: cheaper than a union per step)
-_NOT_AN_INDEX = (bool, float, np.floating)
-
-
 class Enforcer(Observer):
     """SE: the policy chooses only navigation; the BN fires structural actions by itself.
 
@@ -270,16 +293,9 @@ class Enforcer(Observer):
         super().__init__(env, bn, tracer=tracer)
         self._gate = Gate(bn, on_ambiguous=on_ambiguous)
         self._nav = bn.navigation
-        self._nav_lut = dict(enumerate(self._nav))
         self.action_space = gym.spaces.Discrete(len(self._nav))
 
     def policy_to_env(self, action: Any) -> int:
-        try:  # fast path: a valid int or numpy int (equal hashes); everything else is checked below
-            hit = self._nav_lut.get(action)
-        except TypeError:
-            hit = None
-        if hit is not None and not isinstance(action, _NOT_AN_INDEX):
-            return hit
         hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
         return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", hint)]
 
