@@ -88,11 +88,13 @@ def _effect(name, before, after, reward):
 
 @pytest.mark.parametrize("drop_rule", ["ball_route", "local"])
 def test_memo_key_agrees_with_reading_every_state(drop_rule):
+    """The BN's memo and the wrapper's memoised transitions agree with evaluating every state, latches included."""
     fast, full = make_bn(drop_rule=drop_rule), make_bn(drop_rule=drop_rule)
     full._memo_key = None  # the same BN evaluated from its states at every step
     env = Observer(_raw(), fast)
     tracker = full.new_tracker()
     rng = np.random.default_rng(3)
+    steps = 0
     for ep in range(10):
         obs, _ = env.reset(seed=500 + ep)
         tracker.reset()
@@ -102,8 +104,10 @@ def test_memo_key_agrees_with_reading_every_state(drop_rule):
             assert (ev.predicates == ref.predicates).all() and (ev.subgoals == ref.subgoals).all()
             assert (ev.legal == ref.legal).all() and ev.active_subgoal == ref.active_subgoal
             obs, _, te, tr, _ = env.step(int(rng.integers(7)))
+            steps += 1
             if te or tr:
                 break
+    assert env._n_transitions < steps / 2  # most steps were memoised transitions
 
 
 def test_memo_keys_are_the_local_bytes_or_the_whole_view():
@@ -114,12 +118,15 @@ def test_memo_keys_are_the_local_bytes_or_the_whole_view():
         obs, _ = env.reset(seed=700 + ep)
         for _ in range(300):
             img = obs["image"]
-            # patch types, front colour and state, side colours
-            local = img[2:5, 4:7, 0].tobytes() + img[3, 5, 1:].tobytes() + img[2, 6, 1:2].tobytes() + img[4, 6, 1:2].tobytes()
+            # patch types column by column, each followed by the colours (and state) a state reads of that cell
+            t, c = img[..., 0].tolist(), img[..., 1].tolist()
+            local = (t[2][4], t[2][5], t[2][6], c[2][6], t[3][4], t[3][5], c[3][5], int(img[3, 5, 2]), t[3][6],
+                     t[4][4], t[4][5], t[4][6], c[4][6])
             assert _patch_key(obs) == local
             key = _route_key(obs)
             whole += key == img.tobytes()
             assert key in (img.tobytes(), local)
+            assert _patch_key({"image": np.asfortranarray(img)}) == local  # not C-contiguous: read from a copy
             obs, _, te, tr, _ = env.step(int(rng.integers(3)))
             if te or tr:
                 break

@@ -145,9 +145,12 @@ class Evaluation:
         return tuple(bool(b) for b in np.concatenate([self.predicates, self.subgoals]))
 
     def values(self) -> dict[str, bool]:
-        """Predicate and subgoal values by name."""
-        names = self.bn.predicate_names + self.bn.subgoal_names
-        return dict(zip(names, self.bits, strict=True))
+        """Predicate and subgoal values by name (a new dict)."""
+        return dict(self._value_items)
+
+    @cached_property
+    def _value_items(self) -> tuple[tuple[str, bool], ...]:
+        return tuple(zip(self.bn.predicate_names + self.bn.subgoal_names, self.bits, strict=True))
 
     @cached_property
     def active_subgoal_name(self) -> str | None:
@@ -465,6 +468,11 @@ class PreconditionBN:
         return self  # immutable after validation; its caches are internal
 
     # ---------------------------------------------------------------- structure
+    @property
+    def memo_key(self) -> Callable[[Any], Any] | None:
+        """The constructor's ``memo_key`` (its value determines every state value), or None."""
+        return self._memo_key
+
     @property
     def n_predicates(self) -> int:
         return len(self.predicates)

@@ -83,7 +83,7 @@ this env is 288): :func:`make_env` defaults to ``max_steps=576`` and records the
 
 from __future__ import annotations
 
-import operator
+import struct
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -257,32 +257,43 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
     )
 
 
-# The bytes of a view (image[x, y, c] is byte 21x + 3y + c) that the local states read: the types of
-# the 3x3 patch image[2:5, 4:7] (front_ring, hence front and carried types), the front cell's colour
-# and state, the side cells' colours. Slicing bytes is cheaper than slicing the array (every step),
-# and leaving the other bytes out (colours and states the BN never reads) makes memo misses rarer.
-_LOCAL = operator.itemgetter(slice(54, 63, 3), slice(75, 84, 3), slice(96, 105, 3), slice(79, 81), slice(61, 62),
-                             slice(103, 104))
-_FRONT_TYPE, _CARRIED_TYPE = 78, 81  # bytes of image[3, 5, 0] and image[3, 6, 0]
+# The bytes of a view (image[x, y, c] is byte 21x + 3y + c) that the local states read, unpacked
+# straight from the array's buffer (one C call: cheaper than copying and slicing the view's bytes,
+# and this runs on every step): the types of the 3x3 patch image[2:5, 4:7] column by column
+# (front_ring, hence front and carried), each followed by what else a state reads of that cell:
+# the colour of the side cell image[2, 6], the front cell's colour and state, the colour of the
+# side cell image[4, 6]. Leaving the other bytes out (colours and states the BN never reads)
+# makes memo misses rarer.
+_LOCAL = struct.Struct("54xB2xB2xBB13xB2xBBBB14xB2xB2xBB")
+_KEY_FRONT, _KEY_CARRIED = 5, 8  # positions of the front cell's and the carried object's types in the key
 # (type, colour) of the blue ball as consecutive bytes of a view: 6 is never a colour (0-5) or a state (0-2)
 _BLUE_BALL = bytes((BALL, BLUE))
 
 
-def _patch_key(obs: Any) -> bytes:
+def _local(image: np.ndarray) -> tuple[int, ...]:
+    try:
+        return _LOCAL.unpack_from(image)
+    except (BufferError, ValueError):  # an array that is not C-contiguous
+        return _LOCAL.unpack_from(image.tobytes())
+
+
+def _patch_key(obs: Any) -> tuple[int, ...]:
     """The bytes the local states (``front``, ``carried``, ``front_ring``, ``sides``) read."""
-    return b"".join(_LOCAL(obs["image"].tobytes()))
+    return _local(obs["image"])
 
 
-def _route_key(obs: Any) -> bytes:
+def _route_key(obs: Any) -> tuple[int, ...] | bytes:
     """The local states' bytes, or the whole view where ``ball_route`` can hold (it reads all of it).
 
-    The two never collide (13 vs 147 bytes). The whole view is the key only while a drop is
+    The two never collide (a tuple vs bytes). The whole view is the key only while a drop is
     possible with the blue ball in view, so its flood fill runs on a memo miss only, rarely.
     """
-    view: bytes = obs["image"].tobytes()
-    if view[_FRONT_TYPE] == EMPTY and view[_CARRIED_TYPE] != EMPTY and _BLUE_BALL in view:
-        return view
-    return b"".join(_LOCAL(view))
+    key = _local(obs["image"])
+    if key[_KEY_FRONT] == EMPTY and key[_KEY_CARRIED] != EMPTY:
+        view: bytes = obs["image"].tobytes()
+        if _BLUE_BALL in view:
+            return view
+    return key
 
 
 class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.RecordConstructorArgs):

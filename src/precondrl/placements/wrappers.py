@@ -37,12 +37,25 @@ MASK_KEY = "action_mask"
 
 
 class _Node(NamedTuple):
-    """What a wrapper caches per BN state (``Evaluation.key``): shared, never mutated."""
+    """What a wrapper caches per BN state (``Evaluation.key``, predicates and subgoals).
+
+    The tracker's latches after an evaluation are its latched subgoals, so they too are a
+    function of the node; with the BN's ``memo_key`` (which determines every state), the next
+    node is a function of this node and the next observation's key: ``next`` memoises it.
+    """
 
     ev: Evaluation
     mask: np.ndarray  # info["action_mask"]
-    info: dict[str, Any]  # info["precond"] of a step without an event
+    info: dict[str, Any]  # info["precond"] of a step without an event (shared, never mutated)
     decisions: dict[int, Decision]  # policy action -> decision, filled as actions are seen
+    next: dict[Any, _Node]  # memo key of the next observation -> next node
+    latched: np.ndarray  # the tracker after this evaluation
+    latch_key: bytes
+
+
+def _no_memo_key(obs: Any) -> None:
+    """Stands in for a BN without ``memo_key``: transitions are never memoised, every step evaluates."""
+    return None
 
 
 class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
@@ -74,9 +87,12 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self.bn = bn
         self.tracer = tracer
         self._rule_text = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True)}  # for traces
+        self._rules_cache: dict[Decision, dict[str, str]] = {}  # the rules a decision concerns
         self._tracker = bn.new_tracker()
         self._node: _Node | None = None
         self._nodes: dict[int, _Node] = {}
+        self._memo_key = bn.memo_key or _no_memo_key
+        self._n_transitions = 0
         self._step = 0
         self._episode = -1
         self._reset_seed: int | None = None
@@ -129,8 +145,8 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        # The hot path is kept short on purpose (the BN's overhead is a measured target): one dict
-        # lookup for the decision, the BN's memo, one dict lookup for the next state's node.
+        # The hot path is kept short on purpose (the BN's overhead is a measured target): a step
+        # seen before costs one lookup for the decision, the memo key and one lookup for the next node.
         node = self._node
         if node is None:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -144,8 +160,8 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         # (events are rare: the proposal is mapped again rather than memoised with the decision)
         event = None if d.kind is None else self._record(self.policy_to_env(action), d, node.ev)
         self._step += 1
-        ev = self.bn.evaluate(obs, env=self.env, tracker=self._tracker)
-        node = self._nodes.get(ev.key) or self._node_of(ev)
+        mk = self._memo_key(obs)
+        node = node.next.get(mk) or self._transition(node, obs, mk)
         self._node = node
         if event is None:
             info[MASK_KEY], info[INFO_KEY] = node.mask, node.info
@@ -156,12 +172,23 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             info[INFO_KEY] = {**info[INFO_KEY], "episode": dict(self.episode_counts)}
         return obs, reward, terminated, truncated, info
 
+    def _transition(self, node: _Node, obs: Any, mk: Any) -> _Node:
+        """Evaluate ``obs`` after ``node`` (the BN's own memo usually hits) and memoise the step."""
+        tracker = self._tracker
+        tracker.latched, tracker.key = node.latched, node.latch_key  # as it was after node's evaluation
+        nxt = self._node_of(self.bn.evaluate(obs, env=self.env, tracker=tracker))
+        if mk is not None and self._n_transitions < 262144:
+            node.next[mk] = nxt
+            self._n_transitions += 1
+        return nxt
+
     def _node_of(self, ev: Evaluation) -> _Node:
-        """This wrapper's node for the BN state of ``ev`` (created on first sight)."""
+        """This wrapper's node for the BN state of ``ev`` (created on first sight, after evaluating ``ev``)."""
         node = self._nodes.get(ev.key)
         if node is None:
+            tracker = self._tracker
             node = _Node(ev, ev.action_mask, {"active_subgoal": ev.active_subgoal_name, "event": None,
-                                              "placement": self.placement}, {})
+                                              "placement": self.placement}, {}, {}, tracker.latched, tracker.key)
             if len(self._nodes) < 65536:
                 self._nodes[ev.key] = node
         return node
@@ -179,8 +206,10 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         counts[d.kind] += 1  # type: ignore[index]
         if d.blocked and d.kind != "blocked":
             counts["blocked"] += 1
-        concerned = set(d.structural) | set(d.blocked)
-        rules = {name: text for name, text in self._rule_text.items() if name in concerned}
+        rules = self._rules_cache.get(d)
+        if rules is None:
+            concerned = set(d.structural) | set(d.blocked)
+            rules = self._rules_cache[d] = {name: text for name, text in self._rule_text.items() if name in concerned}
         event = TraceEvent(
             step=self._step,
             episode=self._episode,
@@ -190,7 +219,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             executed_action=d.executed,
             structural=d.structural,
             legal=d.legal,
-            rules=rules,
+            rules=dict(rules),
             values=ev.values(),
             active_subgoal=ev.active_subgoal_name,
             blocked=d.blocked,
@@ -294,10 +323,10 @@ class Enforcer(Observer):
         self._gate = Gate(bn, on_ambiguous=on_ambiguous)
         self._nav = bn.navigation
         self.action_space = gym.spaces.Discrete(len(self._nav))
+        self._hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
 
     def policy_to_env(self, action: Any) -> int:
-        hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
-        return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", hint)]
+        return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", self._hint)]
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
         return self._gate.decide(proposed, ev)
