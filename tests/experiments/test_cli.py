@@ -119,6 +119,8 @@ def test_an_episode_does_not_depend_on_its_batch():
 def test_overhead_bench_reports_a_ratio():
     res = overhead(ENV, steps=300, repeats=2)
     assert res["raw_steps_per_s"] > 0 and res["se_steps_per_s"] > 0 and 0.2 < res["ratio_median"] < 5
+    lo, hi = res["ratio_median_ci95"]
+    assert lo <= res["ratio_median"] <= hi
 
 
 def test_table_with_no_results_is_empty(tmp_path):

@@ -325,8 +325,9 @@ class PreconditionBN:
         self._base_mask = np.zeros(self.n_actions, dtype=bool)
         self._base_mask[list(self.navigation)] = True
         self._mask_cache: dict[int, np.ndarray] = {}
-        self._eval_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int,
-                                          np.ndarray]] = {}
+        self._eval_cache: dict[tuple[tuple[bool, ...], tuple[bool, ...] | None],
+                               tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
+        self._pbits_cache: dict[tuple[Any, ...], tuple[bool, ...]] = {}  # state values -> predicate bits
         self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
 
     # ---------------------------------------------------------------- validation
@@ -524,19 +525,21 @@ class PreconditionBN:
         return out
 
     def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, int, tuple[bool, ...], int, np.ndarray
-    ]:
-        """Subgoals, rho, g* from predicate bits and latches; memoised (a handful of distinct keys)."""
-        lat = tuple(bool(x) for x in latched) if latched is not None else ()
-        key = hash((pbits, lat))
-        hit = self._eval_cache.get(key)
-        if hit is not None and hit[4] == pbits + lat:
+            Evaluation, np.ndarray | None, bytes | None]:
+        """The evaluation (subgoals, rho, g*) and the next latches from predicate bits and latches.
+
+        Memoised on (bits, latches), a handful of distinct keys: states with the same predicate
+        values share one :class:`Evaluation`.
+        """
+        lat = None if latched is None else tuple(latched.tolist())
+        hit = self._eval_cache.get((pbits, lat))
+        if hit is not None:
             return hit
         k = len(pbits)
         bits = list(pbits) + [False] * len(self.subgoals)
         for j in self._subgoal_order:
             v = self._compiled_subgoals[j](bits)
-            if latched is not None and self._latch[j] and lat[j]:
+            if lat is not None and self._latch[j] and lat[j]:
                 v = True
             bits[k + j] = v
         legal = np.array([f(bits) for f in self._compiled_rules], dtype=bool)
@@ -548,10 +551,15 @@ class PreconditionBN:
             a.flags.writeable = False
         unmet = np.flatnonzero(~sub)
         g = int(unmet[0]) if unmet.size else len(self.subgoals)
-        out = (pred, sub, legal, g, pbits + lat, hash((pbits, tuple(bits[k:]))), fire)
+        ev = Evaluation(pred, sub, legal, g, hash((pbits, tuple(bits[k:]))), self, fire)
+        new_latched = None
+        if latched is not None:
+            new_latched = latched | (sub & self._latch)
+            new_latched.flags.writeable = False
+        hit = (ev, new_latched, None if new_latched is None else new_latched.tobytes())
         if len(self._eval_cache) < 65536:
-            self._eval_cache[key] = out
-        return out
+            self._eval_cache[(pbits, lat)] = hit
+        return hit
 
     def evaluate(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> Evaluation:
         """Evaluate phi(s), sigma(s), rho(s) and g* for one observation.
@@ -611,6 +619,10 @@ class PreconditionBN:
         if parts is None:
             return tuple(bool(pr.fn(*[vals[i] for i in idx]))
                          for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True))
+        state_key = tuple(parts[:len(self.states)])  # parts may end with the tracker's key
+        hit = self._pbits_cache.get(state_key)
+        if hit is not None:
+            return hit
         out = []
         for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, self._pred_memo,
                                           strict=True):
@@ -621,19 +633,14 @@ class PreconditionBN:
                 if len(memo) < 65536:
                     memo[k] = b
             out.append(b)
-        return tuple(out)
+        pbits = tuple(out)
+        if len(self._pbits_cache) < 65536:
+            self._pbits_cache[state_key] = pbits
+        return pbits
 
     def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None, parts: list[Any] | None) -> tuple[
             Evaluation, np.ndarray | None, bytes | None]:
-        pbits = self._predicate_bits(vals, parts)
-        latched = tracker.latched if tracker is not None else None
-        pred, sub, legal, g, _, key, fire = self._from_predicates(pbits, latched)
-        new_latched = None
-        if latched is not None:
-            new_latched = latched | (sub & self._latch)
-            new_latched.flags.writeable = False
-        return Evaluation(pred, sub, legal, g, key, self, fire), new_latched, (
-            None if new_latched is None else new_latched.tobytes())
+        return self._from_predicates(self._predicate_bits(vals, parts), None if tracker is None else tracker.latched)
 
     def evaluate_batch(
         self, obs: Any, *, tracker: SubgoalTracker | None = None, n: int | None = None

@@ -54,6 +54,16 @@ class TraceEvent:
     blocked: tuple[str, ...] = ()
     reset_seed: int | None = None
 
+    @classmethod
+    def _from_fields(cls, fields: dict[str, Any]) -> TraceEvent:
+        """Build from every field, without the frozen ``__init__``'s per-field ``object.__setattr__``.
+
+        The wrappers' step calls this on every structural firing; ``fields`` must name every field.
+        """
+        event = object.__new__(cls)
+        event.__dict__.update(fields)
+        return event
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["structural"] = list(self.structural)

@@ -174,8 +174,13 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
     if t.ndim == 2 and not ball:
         return np.False_
     passable = _bits((t == EMPTY) | ((t == DOOR) & (image[..., 2] == OPEN))) & (_FULL ^ _FRONT)
-    reach = _AGENT if t.ndim == 2 else np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
-    while True:  # breadth-first flood fill from the agent's cell, avoiding the front cell
+    if t.ndim == 2:  # one view: Python ints
+        reach, grown = 0, _AGENT
+        while grown != reach:  # breadth-first flood fill from the agent's cell, avoiding the front cell
+            reach, grown = grown, grown | (_grow(grown) & passable)
+        return np.bool_(reach & _grow(ball) != 0)
+    reach = np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
+    while True:  # the same flood fill on a batch of boards
         grown = reach | (_grow(reach) & passable)
         if np.all(grown == reach):
             return can_drop & ((reach & _grow(ball)) != 0)
@@ -270,16 +275,12 @@ _KEY_FRONT, _KEY_CARRIED = 5, 8  # positions of the front cell's and the carried
 _BLUE_BALL = bytes((BALL, BLUE))
 
 
-def _local(image: np.ndarray) -> tuple[int, ...]:
-    try:
-        return _LOCAL.unpack_from(image)
-    except (BufferError, ValueError):  # an array that is not C-contiguous
-        return _LOCAL.unpack_from(image.tobytes())
-
-
 def _patch_key(obs: Any) -> tuple[int, ...]:
     """The bytes the local states (``front``, ``carried``, ``front_ring``, ``sides``) read."""
-    return _local(obs["image"])
+    try:
+        return _LOCAL.unpack_from(obs["image"])
+    except (BufferError, ValueError):  # an array that is not C-contiguous
+        return _LOCAL.unpack_from(obs["image"].tobytes())
 
 
 def _route_key(obs: Any) -> tuple[int, ...] | bytes:
@@ -288,9 +289,13 @@ def _route_key(obs: Any) -> tuple[int, ...] | bytes:
     The two never collide (a tuple vs bytes). The whole view is the key only while a drop is
     possible with the blue ball in view, so its flood fill runs on a memo miss only, rarely.
     """
-    key = _local(obs["image"])
+    image = obs["image"]
+    try:
+        key = _LOCAL.unpack_from(image)
+    except (BufferError, ValueError):  # an array that is not C-contiguous
+        key = _LOCAL.unpack_from(image.tobytes())
     if key[_KEY_FRONT] == EMPTY and key[_KEY_CARRIED] != EMPTY:
-        view: bytes = obs["image"].tobytes()
+        view: bytes = image.tobytes()
         if _BLUE_BALL in view:
             return view
     return key

@@ -7,7 +7,9 @@ navigation sequence, then replays on the raw env exactly the actions SE executed
 reset seeds. Both runs go through the same loop (:func:`_run`): the actions SE executed are
 read afterwards from its trace (SE's own record of every structural firing), so no
 bookkeeping is timed on one side only. Chunks alternate, and the median of the per-chunk
-ratios is reported, which is robust to the noise of a shared machine.
+ratios is reported, which is robust to the noise of a shared machine, with a bootstrap 95 %
+interval over chunks. Short chunks measure SE and raw closer together in time: on a noisy machine
+``steps=100`` with many chunks gives a far tighter interval than a few long chunks.
 """
 
 from __future__ import annotations
@@ -77,10 +79,13 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     cpu_raw, cpu_se = np.array([t[0] for t in t_raw]), np.array([t[0] for t in t_se])
     wall_raw, wall_se = np.array([t[1] for t in t_raw]), np.array([t[1] for t in t_se])
     ratio = cpu_raw / cpu_se
+    # how precise the median is: a bootstrap over chunks (seeded, so the report is reproducible)
+    boot = np.median(np.random.default_rng(seed).choice(ratio, (1000, ratio.size)), axis=1)
     return {"env_id": env_id, "steps_per_chunk": steps, "chunks": repeats, "clock": "process CPU time",
             "raw_steps_per_s": round(steps / float(np.median(cpu_raw)), 1),
             "se_steps_per_s": round(steps / float(np.median(cpu_se)), 1),
             "ratio_median": round(float(np.median(ratio)), 4),
+            "ratio_median_ci95": [round(float(q), 4) for q in np.percentile(boot, [2.5, 97.5])],
             "ratio_total": round(float(cpu_raw.sum() / cpu_se.sum()), 4),
             "ratio_min": round(float(ratio.min()), 4), "ratio_max": round(float(ratio.max()), 4),
             "wall_raw_steps_per_s": round(steps / float(np.median(wall_raw)), 1),

@@ -20,7 +20,7 @@ Example:
 
 from __future__ import annotations
 
-from typing import Any, Literal, NamedTuple, SupportsFloat
+from typing import Any, Literal, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -36,21 +36,26 @@ INFO_KEY = "precond"
 MASK_KEY = "action_mask"
 
 
-class _Node(NamedTuple):
+class _Node:
     """What a wrapper caches per BN state (``Evaluation.key``, predicates and subgoals).
 
     The tracker's latches after an evaluation are its latched subgoals, so they too are a
     function of the node; with the BN's ``memo_key`` (which determines every state), the next
     node is a function of this node and the next observation's key: ``next`` memoises it.
+    (A slotted class: its attributes are read on every step.)
     """
 
-    ev: Evaluation
-    mask: np.ndarray  # info["action_mask"]
-    info: dict[str, Any]  # info["precond"] of a step without an event (shared, never mutated)
-    decisions: dict[int, Decision]  # policy action -> decision, filled as actions are seen
-    next: dict[Any, _Node]  # memo key of the next observation -> next node
-    latched: np.ndarray  # the tracker after this evaluation
-    latch_key: bytes
+    __slots__ = ("ev", "mask", "info", "decisions", "next", "latched", "latch_key")
+
+    def __init__(self, ev: Evaluation, info: dict[str, Any], latched: np.ndarray, latch_key: bytes) -> None:
+        self.ev = ev
+        self.mask: np.ndarray = ev.action_mask  # info["action_mask"]
+        self.info = info  # info["precond"] of a step without an event (shared, never mutated)
+        # policy action -> (executed env action, the decision if it is an event, else None)
+        self.decisions: dict[int, tuple[int, Decision | None]] = {}
+        self.next: dict[Any, _Node] = {}  # memo key of the next observation -> next node
+        self.latched = latched  # the tracker after this evaluation
+        self.latch_key = latch_key
 
 
 def _no_memo_key(obs: Any) -> None:
@@ -151,14 +156,13 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         if node is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         try:  # a valid action seen before in this BN state; hash-equal keys (1, 1.0, np.int64(1)) map alike
-            d = node.decisions.get(action)
+            hit = node.decisions.get(action)
         except TypeError:  # unhashable (e.g. a 0-d array): validated below
-            d = None
-        if d is None:
-            d = self._decision(action, node)
-        obs, reward, terminated, truncated, info = self.env.step(d.executed)
+            hit = None
+        executed, d = hit or self._decision(action, node)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
         # (events are rare: the proposal is mapped again rather than memoised with the decision)
-        event = None if d.kind is None else self._record(self.policy_to_env(action), d, node.ev)
+        event = None if d is None else self._record(self.policy_to_env(action), d, node.ev)
         self._step += 1
         mk = self._memo_key(obs)
         node = node.next.get(mk) or self._transition(node, obs, mk)
@@ -187,19 +191,20 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         node = self._nodes.get(ev.key)
         if node is None:
             tracker = self._tracker
-            node = _Node(ev, ev.action_mask, {"active_subgoal": ev.active_subgoal_name, "event": None,
-                                              "placement": self.placement}, {}, {}, tracker.latched, tracker.key)
+            node = _Node(ev, {"active_subgoal": ev.active_subgoal_name, "event": None, "placement": self.placement},
+                         tracker.latched, tracker.key)
             if len(self._nodes) < 65536:
                 self._nodes[ev.key] = node
         return node
 
-    def _decision(self, action: Any, node: _Node) -> Decision:
+    def _decision(self, action: Any, node: _Node) -> tuple[int, Decision | None]:
         """Validate a policy action, decide it in ``node``'s state and memoise the decision."""
         proposed = self.policy_to_env(action)
         d = self.decide(proposed, node.ev)
+        out = (d.executed, None if d.kind is None else d)
         if self.memoize_decisions:
-            node.decisions[int(action)] = d  # validated above
-        return d
+            node.decisions[int(action)] = out  # validated above
+        return out
 
     def _record(self, proposed: int, d: Decision, ev: Evaluation) -> TraceEvent:
         counts = self.episode_counts
@@ -210,21 +215,21 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         if rules is None:
             concerned = set(d.structural) | set(d.blocked)
             rules = self._rules_cache[d] = {name: text for name, text in self._rule_text.items() if name in concerned}
-        event = TraceEvent(
-            step=self._step,
-            episode=self._episode,
-            placement=self.placement,
-            kind=d.kind or "",
-            policy_action=proposed,
-            executed_action=d.executed,
-            structural=d.structural,
-            legal=d.legal,
-            rules=dict(rules),
-            values=ev.values(),
-            active_subgoal=ev.active_subgoal_name,
-            blocked=d.blocked,
-            reset_seed=self._reset_seed,
-        )
+        event = TraceEvent._from_fields({
+            "step": self._step,
+            "episode": self._episode,
+            "placement": self.placement,
+            "kind": d.kind or "",
+            "policy_action": proposed,
+            "executed_action": d.executed,
+            "structural": d.structural,
+            "legal": d.legal,
+            "rules": dict(rules),
+            "values": ev.values(),
+            "active_subgoal": ev.active_subgoal_name,
+            "blocked": d.blocked,
+            "reset_seed": self._reset_seed,
+        })
         if self.tracer is not None:
             self.tracer.record(event)
         return event
