@@ -179,12 +179,12 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
         while grown != reach:  # breadth-first flood fill from the agent's cell, avoiding the front cell
             reach, grown = grown, grown | (_grow(grown) & passable)
         return np.bool_(reach & _grow(ball) != 0)
-    reach = np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
+    boards = np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
     while True:  # the same flood fill on a batch of boards
-        grown = reach | (_grow(reach) & passable)
-        if np.all(grown == reach):
-            return can_drop & ((reach & _grow(ball)) != 0)
-        reach = grown
+        more = boards | (_grow(boards) & passable)
+        if np.all(more == boards):
+            return can_drop & ((boards & _grow(ball)) != 0)
+        boards = more
 
 
 DropRule = Literal["ball_route", "local"]

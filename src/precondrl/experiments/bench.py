@@ -45,7 +45,7 @@ def _executed(nav: tuple[int, ...], actions: list[int], seeds: list[int], ends: 
     """The env actions SE ran: its navigation actions, except where its trace says otherwise."""
     out = [nav[a] for a in actions]
     starts = [0] + [e + 1 for e in ends]
-    episode = {s: j for j, s in enumerate(seeds)}  # the seeds of one chunk are distinct
+    episode: dict[int | None, int] = {s: j for j, s in enumerate(seeds)}  # the seeds of one chunk are distinct
     for ev in events:
         out[starts[episode[ev.reset_seed]] + ev.step] = ev.executed_action
     return out
