@@ -25,7 +25,7 @@ from sv_paired import run
 
 from precondrl.domains.obstructed_maze import BALL, BLUE, make_bn, make_env
 from precondrl.experiments.runs import EVAL_SEED, load_agent
-from precondrl.placements.gate import Decision, Gate
+from precondrl.placements.gate import Gate
 
 SIDES = ((2, 6), (4, 6))
 NEAR = SIDES + ((2, 5), (4, 5), (3, 4))
@@ -38,9 +38,6 @@ class DropTriggerGate(Gate):
     def __init__(self, env: Any, cells: tuple[tuple[int, int], ...] | None) -> None:
         super().__init__(env.get_wrapper_attr("bn"), on_ambiguous="skip")
         self.env, self.cells = env, cells
-
-    def decide(self, proposed: int, ev: Any) -> Decision:
-        return self._decide(proposed, ev)  # no memo: the condition reads the view, not the BN's key
 
     def candidates(self, ev: Any) -> tuple[int, ...]:
         cand = super().candidates(ev)

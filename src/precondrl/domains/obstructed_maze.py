@@ -169,7 +169,6 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
     if image.ndim == 3 and (image[3, 5, 0] != EMPTY or image[3, 6, 0] == EMPTY):  # one view: nothing to drop, or nowhere
         return np.False_
     t = image[..., 0]
-    can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)
     ball = _bits((t == BALL) & (image[..., 1] == BLUE))
     if t.ndim == 2 and not ball:
         return np.False_
@@ -179,6 +178,7 @@ def ball_route(image: np.ndarray) -> np.ndarray | np.bool_:
         while grown != reach:  # breadth-first flood fill from the agent's cell, avoiding the front cell
             reach, grown = grown, grown | (_grow(grown) & passable)
         return np.bool_(reach & _grow(ball) != 0)
+    can_drop = (t[..., 3, 5] == EMPTY) & (t[..., 3, 6] != EMPTY)  # batches only: a single view got here only if it can drop
     boards = np.full(t.shape[:-2], _AGENT, dtype=np.uint64)
     while True:  # the same flood fill on a batch of boards
         more = boards | (_grow(boards) & passable)

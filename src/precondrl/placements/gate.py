@@ -42,7 +42,8 @@ class Gate:
         ``autofire="on_block"`` fires the unique candidate only in place of a blocked structural
         proposal (it corrects the policy's structural choice, never overrides its navigation).
 
-    Decisions depend only on (predicate/subgoal state, proposal) and are memoised.
+    Decisions depend only on (predicate/subgoal state, proposal); the wrappers memoise them per
+    BN state (see ``Observer.memoize_decisions``).
     """
 
     def __init__(self, bn: PreconditionBN, *, on_ambiguous: Literal["skip", "first"] = "skip",
@@ -55,7 +56,6 @@ class Gate:
         self.on_ambiguous = on_ambiguous
         self.autofire = autofire
         self.fire_when = fire_when
-        self._cache: dict[tuple[int, int], Decision] = {}
 
     def candidates(self, ev: Evaluation) -> tuple[int, ...]:
         """Indices of legal structural actions consistent with g* (and whose ``fire_when`` holds, if read)."""
@@ -64,15 +64,6 @@ class Gate:
         return tuple(i for i, o in enumerate(ok) if o and (serves[i] is None or serves[i] == g))
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
-        key = (ev.key, proposed)
-        hit = self._cache.get(key)
-        if hit is None:
-            hit = self._decide(proposed, ev)
-            if len(self._cache) < 65536:
-                self._cache[key] = hit
-        return hit
-
-    def _decide(self, proposed: int, ev: Evaluation) -> Decision:
         bn = self.bn
         names = [sa.name for sa in bn.structural]
         blocked: tuple[str, ...] = ()
