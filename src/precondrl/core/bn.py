@@ -117,6 +117,10 @@ class StructuralAction:
             the task unsolvable). For actions whose effect depends on where they happen, e.g.
             dropping a key: legal on many cells, worth doing unprompted for a BN-unaware
             policy on few.
+        effect: optional expression over predicate and subgoal names that should hold right
+            after the action ran where its rule held (``pickup_key`` -> ``"carrying_key"``).
+            Never read by the gates; :func:`precondrl.check_bn` runs the real env to test that the
+            rule is sound (rule true -> effect) and complete (rule false -> no effect).
     """
 
     name: str
@@ -125,6 +129,7 @@ class StructuralAction:
     serves: str | None = None
     doc: str = ""
     fire_when: str | Rule | None = None
+    effect: str | Rule | None = None
 
 
 @dataclass(frozen=True)
@@ -312,6 +317,7 @@ class PreconditionBN:
         self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
         self.rules = tuple(parse_rule(sa.rule) for sa in self.structural)
         self.fire_rules = tuple(None if sa.fire_when is None else parse_rule(sa.fire_when) for sa in self.structural)
+        self.effect_rules = tuple(None if sa.effect is None else parse_rule(sa.effect) for sa in self.structural)
         self._check_rule_names()
         self._subgoal_order = self._topological_subgoals()
         self._compiled_subgoals = tuple(r.compile(self._bit_index) for r in self.subgoal_rules)
@@ -427,8 +433,8 @@ class PreconditionBN:
                         f"subgoal {g.name!r}: rule {str(rule)!r} names {n!r}, which is neither a predicate nor a "
                         f"subgoal{_suggest(n, known)}"
                     )
-        for sa, rule, fire in zip(self.structural, self.rules, self.fire_rules, strict=True):
-            for what, r in (("rule", rule), ("fire_when", fire)):
+        for sa, rule, fire, effect in zip(self.structural, self.rules, self.fire_rules, self.effect_rules, strict=True):
+            for what, r in (("rule", rule), ("fire_when", fire), ("effect", effect)):
                 for n in r.names() if r is not None else ():
                     if n not in known:
                         raise UnknownNameError(
@@ -765,7 +771,8 @@ class PreconditionBN:
             "subgoals": {g.name: {"rule": str(r), "latch": g.latch} for g, r in zip(self.subgoals, self.subgoal_rules, strict=True)},
             "structural": {
                 sa.name: {"action": sa.action, "rule": str(r), "serves": sa.serves,
-                          **({"fire_when": str(f)} if f is not None else {})}
-                for sa, r, f in zip(self.structural, self.rules, self.fire_rules, strict=True)
+                          **({"fire_when": str(f)} if f is not None else {}),
+                          **({"effect": str(e)} if e is not None else {})}
+                for sa, r, f, e in zip(self.structural, self.rules, self.fire_rules, self.effect_rules, strict=True)
             },
         }
