@@ -51,7 +51,7 @@ class KeyDoorLine(gym.Env[np.ndarray, int]):
         return self._obs(), float(done), done, self.t >= self.max_steps, {}
 
 
-def key_door_bn(pickup_fire_when: str | None = None) -> PreconditionBN:
+def key_door_bn(pickup_fire_when: str | None = None, noop_action: int | None = NOOP) -> PreconditionBN:
     return PreconditionBN(
         name="key-door-line",
         n_actions=5,
@@ -68,7 +68,7 @@ def key_door_bn(pickup_fire_when: str | None = None) -> PreconditionBN:
             StructuralAction("toggle_door", TOGGLE, "at_door & has_key & ~door_open", serves="door_opened"),
         ],
         navigation=(LEFT, RIGHT),
-        noop_action=NOOP,
+        noop_action=noop_action,
         action_names=("left", "right", "pickup", "toggle", "noop"),
     )
 

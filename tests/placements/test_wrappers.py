@@ -27,10 +27,7 @@ from precondrl import (
 @settings(max_examples=60, deadline=None)
 @given(random_bn(), st.integers(0, 10**6), st.sampled_from(["sv", "se"]))
 def test_sv_and_se_never_fire_an_illegal_structural_action(bn, seed, placement):
-    if placement == "sv" and bn.noop_action is None:
-        with pytest.raises(BNValidationError, match="noop_action"):
-            Verifier(BitsEnv(5, bn.n_actions), bn)
-        return
+    # a BN without noop_action falls back to a drawn navigation action under SV
     raw = BitsEnv(5, bn.n_actions, horizon=7)
     env = Verifier(raw, bn) if placement == "sv" else Enforcer(raw, bn)
     rng = np.random.default_rng(seed)
@@ -272,3 +269,53 @@ def test_compound_slot_gate_refuses_a_fire_when_it_would_ignore():
 
     with pytest.raises(BNValidationError, match="fire_when"):
         SlotGate(key_door_bn(pickup_fire_when="door_open"), SlotSpec("pickup_key", index=0))
+
+
+# -- SV on a BN without a no-op action
+
+def _blocked_runs(env, steps=6):
+    """Propose an illegal toggle at the start of the corridor; return what ran in its place."""
+    env.reset(seed=5)
+    ran = []
+    for _ in range(steps):
+        _, _, _, _, info = env.step(TOGGLE)
+        assert info["precond"]["event"].kind == "blocked"
+        ran.append(info["precond"]["event"].executed_action)
+    return ran
+
+
+def test_sv_without_noop_falls_back_to_a_seeded_navigation_action():
+    bn = key_door_bn(noop_action=None)
+    ran = _blocked_runs(Verifier(KeyDoorLine(), bn, autofire=False))
+    assert set(ran) <= {LEFT, RIGHT} and len(set(ran)) == 2  # drawn, not one fixed action
+    assert _blocked_runs(Verifier(KeyDoorLine(), bn, autofire=False)) == ran  # same reset seed, same draws
+    env = Verifier(KeyDoorLine(), bn, autofire=False, fallback=LEFT)  # an explicit, memoised fallback
+    assert _blocked_runs(env) == [LEFT] * 6
+
+
+def test_sv_policy_fallback_runs_the_policys_best_non_structural_action():
+    from precondrl.placements.wrappers import policy_fallback
+
+    seen = []
+
+    def scores(obs):
+        seen.append(obs.copy())
+        return np.array([0.2, 0.5, 0.1, 0.9, 0.0])  # toggle first, then right
+
+    env = Verifier(KeyDoorLine(), key_door_bn(noop_action=None), autofire=False, fallback=policy_fallback(scores))
+    assert _blocked_runs(env, 3) == [RIGHT] * 3
+    assert np.allclose(seen[-1], [2 / 7, 0, 0])  # it was asked about the observation the proposal was made on
+
+
+def test_sv_fallbacks_that_cannot_work_are_refused_with_the_fix():
+    bn = key_door_bn(noop_action=None)
+    with pytest.raises(BNValidationError, match="noop_action"):
+        Verifier(KeyDoorLine(), bn, fallback="noop")
+    with pytest.raises(BNValidationError, match="fires nothing structural"):
+        Verifier(KeyDoorLine(), bn, fallback=TOGGLE)
+    with pytest.raises(BNValidationError, match="fallback must be"):
+        Verifier(KeyDoorLine(), bn, fallback="nearest")
+    env = Verifier(KeyDoorLine(), bn, autofire=False, fallback=lambda obs, ev, proposed: PICKUP)
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match="structural action"):
+        env.step(TOGGLE)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal, Protocol
 
@@ -26,7 +26,9 @@ class TraceEvent:
     Attributes:
         step: step index within the episode (0-based, the step this action was taken at).
         episode: episode index of this wrapper (several wrappers may share one tracer: use
-            ``reset_seed`` to tell their episodes apart).
+            ``reset_seed`` to tell their episodes apart). Bookkeeping, not content: equality
+            ignores it, so the same decision after the same seeded reset compares equal (as
+            Gymnasium's ``check_env`` expects of a step's ``info``).
         placement: ``"sv"``, ``"se"`` or ``"sl"``.
         kind: one of :data:`EVENT_KINDS`.
         policy_action: what the policy proposed (env action id).
@@ -38,10 +40,12 @@ class TraceEvent:
         active_subgoal: g* at decision time.
         blocked: the policy's illegal structural proposal, when the gate blocked it.
         reset_seed: the seed of the episode's ``reset`` (None if it was unseeded).
+        env_index: the sub-env inside a vector env (set by :class:`~precondrl.placements.vector.MaskedVectorEnv`;
+            None for a single env).
     """
 
     step: int
-    episode: int
+    episode: int = field(compare=False)
     placement: str
     kind: str
     policy_action: Any
@@ -53,6 +57,7 @@ class TraceEvent:
     active_subgoal: str | None
     blocked: tuple[str, ...] = ()
     reset_seed: int | None = None
+    env_index: int | None = None
 
     @classmethod
     def _from_fields(cls, fields: dict[str, Any]) -> TraceEvent:

@@ -5,9 +5,11 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 from precondrl.core.bn import Evaluation, PreconditionBN
-from precondrl.core.errors import BNValidationError
 
-__all__ = ["Decision", "Gate"]
+__all__ = ["CHOOSE_FALLBACK", "Decision", "Gate"]
+
+CHOOSE_FALLBACK = -1
+"""``Decision.executed`` of a block on a BN without ``noop_action``: the wrapper picks the action (``Verifier``'s ``fallback``)."""
 
 
 class Decision(NamedTuple):
@@ -30,7 +32,8 @@ class Gate:
 
     Rules (paper section 3.2):
       * a proposed structural action whose rule is false is blocked (replaced by the BN's
-        ``noop_action``, or by the auto-fired action below);
+        ``noop_action``, or by the auto-fired action below; on a BN without a no-op the decision's
+        ``executed`` is :data:`CHOOSE_FALLBACK` and the wrapper picks a non-structural action);
       * when no legal structural action is proposed, the legal structural actions consistent
         with g* (``serves`` unset or equal to g*) are candidates; a unique candidate fires;
       * ``fire_when=True`` (SV) also requires each action's ``fire_when`` condition: the verifier's
@@ -79,10 +82,7 @@ class Gate:
             return Decision(bn.structural[cand[0]].action, "autofired", (names[cand[0]],), True, blocked)
         if blocked:
             noop = bn.noop_action
-            if noop is None:  # Verifier checks this at construction; a Gate used directly learns it here
-                raise BNValidationError(f"blocking {blocked} needs a no-op to execute instead, but BN {bn.name!r} "
-                                        "declares no noop_action; pass noop_action= to PreconditionBN")
-            return Decision(noop, "blocked", blocked, None, blocked)
+            return Decision(CHOOSE_FALLBACK if noop is None else noop, "blocked", blocked, None, blocked)
         if cand:
             return Decision(proposed, "ambiguous", tuple(names[i] for i in cand), None)
         return Decision(proposed, None, (), None)

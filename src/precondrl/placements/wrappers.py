@@ -20,17 +20,19 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
 from precondrl.core.bn import Evaluation, PreconditionBN
-from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, check_discrete_action
+from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, InvalidActionError, check_discrete_action
 from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
-from precondrl.placements.gate import Decision, Gate
+from precondrl.placements.gate import CHOOSE_FALLBACK, Decision, Gate
 
-__all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Observer", "PreconditionFeatures", "Verifier", "verifier_masks"]
+__all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Fallback", "Observer", "PreconditionFeatures", "Verifier", "policy_fallback",
+           "verifier_masks"]
 
 INFO_KEY = "precond"
 MASK_KEY = "action_mask"
@@ -50,7 +52,7 @@ class _Node:
     def __init__(self, ev: Evaluation, info: dict[str, Any], latched: np.ndarray, latch_key: bytes) -> None:
         self.ev = ev
         self.mask: np.ndarray = ev.action_mask  # info["action_mask"]
-        self.info = info  # info["precond"] of a step without an event (shared, never mutated)
+        self.info = info  # info["precond"] of a step without an event (copied into each step's info, never mutated)
         # policy action -> (executed env action, the decision if it is an event, else None)
         self.decisions: dict[int, tuple[int, Decision | None]] = {}
         self.next: dict[Any, _Node] = {}  # memo key of the next observation -> next node
@@ -101,6 +103,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._step = 0
         self._episode = -1
         self._reset_seed: int | None = None
+        self.env_index: int | None = None  # this env's index in a vector env (MaskedVectorEnv sets it), for traces
         self.episode_counts = EpisodeCounts()
 
     # -- public state
@@ -146,7 +149,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._episode += 1
         self.episode_counts = EpisodeCounts()
         node = self._node = self._node_of(self.bn.evaluate(obs, env=self.env, tracker=self._tracker))
-        info[MASK_KEY], info[INFO_KEY] = node.mask, node.info
+        info[MASK_KEY], info[INFO_KEY] = node.mask.copy(), node.info.copy()
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -167,13 +170,14 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         mk = self._memo_key(obs)
         node = node.next.get(mk) or self._transition(node, obs, mk)
         self._node = node
+        # fresh containers every step (a caller may keep or edit what it is given); their contents are immutable
         if event is None:
-            info[MASK_KEY], info[INFO_KEY] = node.mask, node.info
+            info[MASK_KEY], info[INFO_KEY] = node.mask.copy(), node.info.copy()
         else:
-            info[MASK_KEY] = node.mask
+            info[MASK_KEY] = node.mask.copy()
             info[INFO_KEY] = {**node.info, "event": event}
         if terminated or truncated:
-            info[INFO_KEY] = {**info[INFO_KEY], "episode": dict(self.episode_counts)}
+            info[INFO_KEY]["episode"] = dict(self.episode_counts)
         return obs, reward, terminated, truncated, info
 
     def _transition(self, node: _Node, obs: Any, mk: Any) -> _Node:
@@ -229,10 +233,15 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             "active_subgoal": ev.active_subgoal_name,
             "blocked": d.blocked,
             "reset_seed": self._reset_seed,
+            "env_index": self.env_index,
         })
         if self.tracer is not None:
             self.tracer.record(event)
         return event
+
+
+Fallback = Callable[[Any, Evaluation, int], int]
+"""``fallback(obs, evaluation, proposed) -> action``: what SV runs in place of a blocked proposal."""
 
 
 class Verifier(Observer):
@@ -241,13 +250,23 @@ class Verifier(Observer):
     Wrap the env of an already-trained, BN-unaware policy for evaluation. With two or more legal
     structural actions nothing is auto-fired and the trace records ``"ambiguous"``.
 
-    A blocked proposal is replaced by ``bn.noop_action``. A policy that can take a mask should get
-    :func:`verifier_masks` (precondrl's agents take ``masks=kept, fallback=fallback``; a
-    MaskablePPO-style ``predict`` can take ``action_masks()``, which ``as_policy`` passes): it then
-    never proposes an illegal structural action and falls back to its own best action that fires
-    nothing structural. Without the mask a memoryless policy facing the same observation may
-    re-propose the blocked action again and again (the no-op leaves the state unchanged); the
-    trace's ``blocked`` count shows it.
+    What runs in place of a blocked proposal (``fallback``):
+
+    * ``"auto"`` (default): the BN's ``noop_action`` if it declares one, else ``"random"``;
+    * ``"noop"``: the BN's ``noop_action`` (a BN without one raises :class:`BNValidationError`);
+    * ``"random"``: a uniformly drawn navigation action, from a generator seeded by ``seed`` and
+      re-seeded by every ``reset(seed=...)`` (same seed, same trajectory);
+    * an ``int``: that action id, which must fire nothing structural;
+    * a callable ``fallback(obs, evaluation, proposed) -> action`` (``obs`` as this wrapper sees it),
+      e.g. :func:`policy_fallback` for the policy's own best action that fires nothing structural.
+      Its answer is checked every step (:class:`InvalidActionError` if it is structural).
+
+    A policy that can take a mask does better still with :func:`verifier_masks` (precondrl's
+    agents take ``masks=kept, fallback=fallback``; a MaskablePPO-style ``predict`` can take
+    ``action_masks()``): it then never proposes an illegal structural action and falls back to its
+    own best action that fires nothing structural, so the wrapper never blocks. Without the mask a
+    memoryless policy facing the same observation may re-propose the blocked action again and
+    again (a no-op leaves the state unchanged); the trace's ``blocked`` count shows it.
 
     ``autofire=False`` only blocks (classic shielding); ``autofire="on_block"`` fires the unique
     legal candidate only in place of a blocked structural proposal. Auto-firing on a navigation
@@ -258,24 +277,107 @@ class Verifier(Observer):
     ``fire_when`` condition (if the BN gives one) holds too; see benchmarks/README.md.
 
     Raises:
-        BNValidationError: the BN has no ``noop_action`` to replace a blocked action with.
+        BNValidationError: ``fallback="noop"`` on a BN without ``noop_action``, an int fallback that
+            is structural or out of range, or an unknown fallback value.
     """
 
     placement = "sv"
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None,
-                 autofire: bool | Literal["on_block"] = True) -> None:
-        if bn.noop_action is None:
-            raise BNValidationError(
-                f"SV on a single-action env replaces a blocked structural action by a no-op, but BN {bn.name!r} "
-                "declares no noop_action; pass noop_action= to PreconditionBN"
-            )
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire, _disable_deepcopy=True)
+                 autofire: bool | Literal["on_block"] = True,
+                 fallback: Literal["auto", "noop", "random"] | int | Fallback = "auto", seed: int | None = None) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire, fallback=fallback,
+                                                 seed=seed, _disable_deepcopy=True)
+        self._fallback_action, dynamic = _resolve_fallback(bn, fallback)
         super().__init__(env, bn, tracer=tracer)
         self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire, fire_when=True)
+        self.memoize_decisions = not dynamic  # a drawn or policy-chosen fallback is decided afresh every step
+        self._dynamic_fallback = fallback if callable(fallback) else None
+        self._rng = np.random.default_rng(seed)
+        self._obs: Any = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))  # apart from the env's
+        obs, info = super().reset(seed=seed, options=options)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        out = super().step(action)
+        self._obs = out[0]
+        return out
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
-        return self._gate.decide(proposed, ev)
+        d = self._gate.decide(proposed, ev)
+        if d.executed != CHOOSE_FALLBACK:
+            return d
+        if self._dynamic_fallback is not None:
+            chosen = self._dynamic_fallback(self._obs, ev, proposed)
+            a = check_discrete_action(chosen, self.bn.n_actions, "Verifier fallback action")
+            if self.bn.structural_mask[a]:
+                raise InvalidActionError(f"the Verifier's fallback returned {chosen!r}, a structural action; it must "
+                                         f"return one that fires nothing structural (navigation {list(self.bn.navigation)}"
+                                         f" or inert {list(self.bn.inert)})")
+        elif self._fallback_action is None:  # "random"
+            a = self.bn.navigation[int(self._rng.integers(len(self.bn.navigation)))]
+        else:
+            a = self._fallback_action
+        return d._replace(executed=a)
+
+
+def _resolve_fallback(bn: PreconditionBN, fallback: Any) -> tuple[int | None, bool]:
+    """(the static action in place of a block, or None for a drawn one; whether it is chosen per step)."""
+    if callable(fallback):
+        return None, True
+    if fallback == "auto":
+        return bn.noop_action, bn.noop_action is None
+    if fallback == "noop":
+        if bn.noop_action is None:
+            raise BNValidationError(
+                f"Verifier(fallback='noop') replaces a blocked structural action by a no-op, but BN {bn.name!r} declares "
+                "no noop_action; pass noop_action= to PreconditionBN, or use fallback='random', an action id or a "
+                "callable (e.g. policy_fallback(scores))")
+        return bn.noop_action, False
+    if fallback == "random":
+        return None, True
+    if isinstance(fallback, int | np.integer) and not isinstance(fallback, bool):
+        a = int(fallback)
+        if not 0 <= a < bn.n_actions or bn.structural_mask[a]:
+            raise BNValidationError(
+                f"Verifier fallback {fallback!r} must be an action id in 0..{bn.n_actions - 1} that fires nothing "
+                f"structural (navigation {list(bn.navigation)} or inert {list(bn.inert)})")
+        return a, False
+    raise BNValidationError(f"Verifier fallback must be 'auto', 'noop', 'random', an action id or a callable "
+                            f"(obs, evaluation, proposed) -> action; got {fallback!r}")
+
+
+def policy_fallback(scores: Callable[[Any], Any]) -> Fallback:
+    """A :class:`Verifier` fallback: the policy's best action among those that fire nothing structural.
+
+    Args:
+        scores: ``obs -> scores`` over the env's actions (logits, Q-values or probabilities; higher is
+            better), called with the observation the Verifier sees.
+
+    Example:
+        >>> from precondrl import PreconditionBN, Predicate, State, StructuralAction
+        >>> bn = PreconditionBN(n_actions=3, states=[State("x", lambda o: o[..., 0])],
+        ...     predicates=[Predicate("near", ("x",), lambda x: x < 1.0)],
+        ...     structural=[StructuralAction("grab", 2, "near")])  # no noop_action
+        >>> pick = policy_fallback(lambda obs: np.array([0.1, 0.7, 0.9]))  # the policy prefers grab, then 1
+        >>> pick(np.array([5.0]), bn.evaluate(np.array([5.0])), 2)
+        1
+    """
+
+    def fallback(obs: Any, ev: Evaluation, proposed: int) -> int:
+        s = np.asarray(scores(obs), dtype=float).reshape(-1)
+        bn = ev.bn
+        if s.shape != (bn.n_actions,):
+            raise InvalidActionError(f"policy_fallback: scores(obs) has shape {s.shape}, expected ({bn.n_actions},), one "
+                                     "score per env action")
+        return int(np.flatnonzero(~bn.structural_mask)[np.argmax(s[~bn.structural_mask])])
+
+    return fallback
 
 
 def verifier_masks(bn: PreconditionBN, action_masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -373,7 +475,7 @@ class PreconditionFeatures(gym.ObservationWrapper[Any, Any, Any], gym.utils.Reco
 
     def observation(self, observation: Any) -> Any:
         ev: Evaluation = self.env.get_wrapper_attr("evaluation")
-        g = self._eye[ev.active_subgoal]
+        g = self._eye[ev.active_subgoal].copy()  # not a view of the shared one-hot table
         feat = np.concatenate([ev.features, g]) if self.include == "all" else g
         if self._dict:
             return {**observation, "precond": feat}
