@@ -18,7 +18,7 @@ demo: venv
 	$(BIN)/precondrl demo --steps 150000 --episodes 100
 
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest
 
 lint: venv
 	$(BIN)/ruff check src tests
