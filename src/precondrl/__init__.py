@@ -1,5 +1,6 @@
 """precondrl: action-precondition Bayesian networks for RL agents (SV, SE, SL placements)."""
 
+from precondrl.core.audit import audit_path, audit_trace
 from precondrl.core.bn import (
     Evaluation,
     Explanation,
@@ -24,6 +25,7 @@ from precondrl.core.errors import (
 )
 from precondrl.core.rules import parse_rule
 from precondrl.core.trace import JsonlTracer, MemoryTracer, TraceEvent
+from precondrl.experiments.check_bn import check_bn
 from precondrl.placements.gate import Decision, Gate
 from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier, verifier_masks
 
@@ -59,5 +61,9 @@ __all__ = [
     "Verifier",
     "verifier_masks",
     "__version__",
+    "audit_path",
+    "audit_trace",
+    "check_bn",
     "parse_rule",
 ]
+

@@ -1,4 +1,7 @@
-"""``precondrl`` command line: train, eval, table, bench, bn, demo.
+"""``precondrl`` command line: train, eval, table, bench, bn, check-bn, audit, demo.
+
+Exit status: 0 on success; 1 when ``check-bn`` finds an unsound rule or a dead action, or when
+``audit`` finds a violation; 2 on an error (bad ENV id, option or path).
 
 Examples::
 
@@ -8,6 +11,8 @@ Examples::
     precondrl table minigrid-om-1dlh --json
     precondrl bench overhead minigrid-om-1dlh
     precondrl bn minigrid-om-1dlh --png bn.png
+    precondrl check-bn minigrid-om-1dlh --episodes 50
+    precondrl audit runs/minigrid-om-1dlh/se-s0
 """
 
 from __future__ import annotations
@@ -94,6 +99,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("env")
     g.add_argument("--png", default=None, help="image file (.png/.svg)")
     g.add_argument("--dot", default=None, help="write the DOT source here")
+
+    c = sub.add_parser("check-bn", help="run the real env: is every structural rule sound, complete, alive under SE?")
+    c.add_argument("env")
+    c.add_argument("--episodes", type=int, default=50, help="episodes per run (default 50)")
+    c.add_argument("--seed", type=int, default=0, help="first reset seed (default 0); the same seed, the same report")
+    c.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
+                   help="domain options, e.g. --env-set graph=astoria-zone7 (astoria-taxi)")
+    c.add_argument("--json", action="store_true", help="print the JSON report instead of the text")
+    c.add_argument("--out", default=None, help="also write the JSON report to this file and the text beside it (.txt)")
+
+    au = sub.add_parser("audit", help="re-check every traced event from its recorded values; counts against eval files")
+    au.add_argument("paths", nargs="+", metavar="RUN_DIR|TRACE.jsonl",
+                    help="run directories, trace files, or folders searched for trace_*.jsonl[.gz]")
+    au.add_argument("--hold", nargs="*", action="extend", default=[], metavar="ACTION=RULE",
+                    help="a compound slot's hold rule for traces without a config.json beside them (grasp=holding)")
+    au.add_argument("--json", action="store_true", help="print the JSON report instead of the text")
+    au.add_argument("--out", default=None, help="also write the JSON report to this file and the text beside it (.txt)")
 
     d = sub.add_parser("demo", help="train SE briefly and compare with a random policy and the raw env")
     d.add_argument("--steps", type=int, default=150_000)
@@ -185,6 +207,42 @@ def _cmd_bn(a: argparse.Namespace) -> None:
         print(json.dumps(bn.spec(), indent=1))
 
 
+def _write_report(out: str | None, as_json: str, as_text: str) -> None:
+    """Write the JSON report to ``out`` and the text beside it (same stem, ``.txt``)."""
+    if out is None:
+        return
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(as_json + "\n")
+    path.with_suffix(".txt").write_text(as_text + "\n")
+
+
+def _cmd_check_bn(a: argparse.Namespace) -> int:
+    from precondrl.experiments.check_bn import check_domain
+
+    report = check_domain(a.env, episodes=a.episodes, seed=a.seed, options=_overrides(a.env_set))
+    text, as_json = report.format_text(), report.to_json()
+    print(as_json if a.json else text)
+    _write_report(a.out, as_json, text)
+    return report.exit_code
+
+
+def _cmd_audit(a: argparse.Namespace) -> int:
+    from precondrl.core.audit import audit_path
+
+    holds = {}
+    for pair in a.hold:
+        if "=" not in pair:
+            raise PrecondError(f"--hold expects ACTION=RULE (e.g. --hold grasp=holding), got {pair!r}")
+        k, v = pair.split("=", 1)
+        holds[k.strip()] = v.strip()
+    report = audit_path(a.paths, holds=holds)
+    text, as_json = report.format_text(), json.dumps(report.to_dict(), indent=1)
+    print(as_json if a.json else text)
+    _write_report(a.out, as_json, text)
+    return report.exit_code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     try:
@@ -194,8 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             demo(a.steps, a.episodes, a.out)
         else:
             cmds = {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn,
-                    "plot": _cmd_plot}
-            cmds[a.cmd](a)
+                    "plot": _cmd_plot, "check-bn": _cmd_check_bn, "audit": _cmd_audit}
+            return int(cmds[a.cmd](a) or 0)
     except PrecondError as err:
         print(f"precondrl: error: {err}", file=sys.stderr)
         return 2

@@ -40,7 +40,12 @@ Predicates:
 Subgoals (ordered): ``reached`` = gripper_at_block | holding; ``grasped`` = reached & holding;
 ``transported`` = grasped & block_at_goal; ``held_at_goal`` = block_at_goal.
 
-Rule (eq. 1): ``grasp`` = ``fingers_open & ~holding & reached``.
+Rule (eq. 1): ``grasp`` = ``fingers_open & ~holding & reached``; declared effect ``holding``. The
+fingers take a few steps to close (two on the cube from fully open), so ``precondrl check-bn`` treats
+a run of consecutive closing steps as one firing (as the trace does), reads the rule where the
+closing starts and looks for the effect within the slot's ``window`` steps of it (a closing
+stopped earlier without the effect is inconclusive, not unsound). :class:`ScriptedPickPlace` is
+the scripted controller those checks run.
 
 Targets (``se_targets``, ``sl_targets``): the reach leg aims at the cube, or with ``hover > 0`` first
 ``hover`` above it until the gripper is within ``align`` of it in xy; then the goal.
@@ -66,8 +71,8 @@ from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction
 from precondrl.core.errors import ObservationLayoutError
 from precondrl.placements.compound import SlotSpec
 
-__all__ = ["ENV_ID", "FetchThresholds", "make_bn", "make_slot", "make_env", "make_targets", "target_within",
-           "check_observation", "GRIPPER"]
+__all__ = ["ENV_ID", "FetchThresholds", "ScriptedPickPlace", "make_bn", "make_slot", "make_env", "make_targets",
+           "target_within", "check_observation", "GRIPPER"]
 
 ENV_ID = "FetchPickAndPlace-v4"
 GRIPPER = 3
@@ -157,7 +162,7 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
         states=states,
         predicates=predicates,
         subgoals=subgoals,
-        structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped")],
+        structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped", effect="holding")],
         navigation=(0,),
         action_names=("move", "grasp"),
     )
@@ -170,8 +175,12 @@ def make_slot(th: FetchThresholds | None = None) -> SlotSpec:
                     window=th.window, still=th.still)
 
 
-class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any]):
-    """Validate the observation layout once, at the first reset."""
+class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+    """Validate the observation layout at every reset (a wrong env fails before the BN reads it)."""
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
@@ -257,3 +266,47 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
     raise ValueError(f"unknown placement {placement!r}; use raw, baseline, sv, se, se_targets, sl or sl_targets")
+
+
+class ScriptedPickPlace:
+    """A scripted pick-and-place controller (a test oracle, not a learner), ``policy(obs, env)``.
+
+    Moves the gripper above the cube, down onto it, stands still while the gripper closes, then
+    carries the cube to the goal. It reads ``gripper_at_block``, ``holding`` and ``reached`` from
+    the wrapper's BN evaluation (``env.get_wrapper_attr("evaluation")``).
+
+    Args:
+        navigation_only: return the 3-D motion only (under
+            :class:`~precondrl.placements.compound.CompoundEnforcer`, which sets the gripper);
+            otherwise a 4-D action that also closes the gripper at the cube and keeps it closed.
+        gain: proportional gain of the motion towards the target (clipped to [-1, 1]).
+
+    Example:
+        >>> env = CompoundObserver(make_env("raw"), make_bn(), make_slot())  # doctest: +SKIP
+        >>> ctl = ScriptedPickPlace(); ctl.reset(0); obs, _ = env.reset(seed=0)  # doctest: +SKIP
+        >>> env.step(ctl(obs, env))  # doctest: +SKIP
+    """
+
+    def __init__(self, navigation_only: bool = False, gain: float = 10.0) -> None:
+        self.navigation_only, self.gain = navigation_only, gain
+        self._closing = False
+
+    def reset(self, seed: int) -> None:
+        """Start an episode (the controller is deterministic; ``seed`` is accepted for the policy protocol)."""
+        self._closing = False
+
+    def __call__(self, obs: Any, env: gym.Env[Any, Any]) -> np.ndarray:
+        v = env.get_wrapper_attr("evaluation").values()
+        x = _o(obs)
+        grip, blk = x[0:3], x[3:6]
+        if v["holding"]:
+            tgt = obs["desired_goal"]
+        elif v["gripper_at_block"] or self._closing:
+            tgt = grip  # stand still while the fingers close
+        else:
+            tgt = blk + np.array([0.0, 0.0, 0.04]) if np.linalg.norm(grip[:2] - blk[:2]) > 0.01 else blk
+        motion = np.clip((tgt - grip) * self.gain, -1.0, 1.0).astype(np.float32)
+        if self.navigation_only:
+            return motion
+        self._closing = bool(v["holding"] or v["gripper_at_block"] or (self._closing and v["reached"]))
+        return np.append(motion, np.float32(-1.0 if self._closing else 1.0)).astype(np.float32)

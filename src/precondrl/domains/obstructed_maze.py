@@ -75,6 +75,13 @@ Structural actions and their rules rho_a:
 
 Each action serves the subgoal of the same stage, so at most one is consistent with g*.
 
+Declared effects (what holds right after the action ran where its rule held; ``precondrl check-bn``
+runs the real env to test them, ``benchmarks/check_bn/minigrid-om-1dlh.txt``): ``toggle_box`` ->
+``front_is_key`` (the box turns into its key), ``pickup_key`` -> ``carrying_key``, ``toggle_door`` ->
+``front_is_open_door``, ``drop_key`` -> ``hands_empty & front_is_key``, ``pickup_ball`` ->
+``carrying_ball``. :class:`ScriptedSolver` solves the task on the real grid (breadth-first search
+over poses) for those checks.
+
 ## Rewards and termination
 Success (pick up the blue ball) gives ``1 - 0.9 * t / max_steps`` and ends the episode; otherwise
 0 and truncation at ``max_steps``. The paper normalises with t_max = 576 (minigrid's default for
@@ -91,8 +98,8 @@ import numpy as np
 
 from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction, Subgoal
 
-__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "DropAutofire", "DropRule", "FlatObservation", "ball_route", "make_bn",
-           "make_env"]
+__all__ = ["ACTION_NAMES", "DEFAULT_MAX_STEPS", "ENV_ID", "DropAutofire", "DropRule", "FlatObservation", "ScriptedSolver",
+           "ball_route", "make_bn", "make_env"]
 
 ENV_ID = "MiniGrid-ObstructedMaze-1Dlh-v0"
 DEFAULT_MAX_STEPS = 576
@@ -102,7 +109,7 @@ ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
 UNSEEN, EMPTY, WALL, DOOR, KEY, BALL, BOX = 0, 1, 2, 4, 5, 6, 7
 OPEN, LOCKED = 0, 2
 BLUE = 2  # COLOR_TO_IDX["blue"]; the ball to find is COLOR_NAMES[0] == "blue"
-PICKUP, DROP, TOGGLE, DONE = 3, 4, 5, 6
+LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE, DONE = 0, 1, 2, 3, 4, 5, 6
 
 
 # The front cell's 8 neighbours in cyclic order, as indices into the flattened 3x3 block
@@ -241,12 +248,17 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
         Subgoal("ball_held", "carrying_ball"),
     ]
     structural = [
-        StructuralAction("toggle_box", TOGGLE, "front_is_box & ~box_opened", serves="box_opened"),
-        StructuralAction("pickup_key", PICKUP, "front_is_key & hands_empty & ~door_opened", serves="key_held"),
-        StructuralAction("toggle_door", TOGGLE, "front_is_locked_door & carrying_key", serves="door_opened"),
+        StructuralAction("toggle_box", TOGGLE, "front_is_box & ~box_opened", serves="box_opened",
+                         effect="front_is_key"),
+        StructuralAction("pickup_key", PICKUP, "front_is_key & hands_empty & ~door_opened", serves="key_held",
+                         effect="carrying_key"),
+        StructuralAction("toggle_door", TOGGLE, "front_is_locked_door & carrying_key", serves="door_opened",
+                         effect="front_is_open_door"),
         StructuralAction("drop_key", DROP, "carrying_key & door_opened & front_droppable", serves="key_dropped",
-                         fire_when="ball_beside" if drop_autofire == "ball_beside" else None),
-        StructuralAction("pickup_ball", PICKUP, "front_is_ball & hands_empty & door_opened", serves="ball_held"),
+                         fire_when="ball_beside" if drop_autofire == "ball_beside" else None,
+                         effect="hands_empty & front_is_key"),
+        StructuralAction("pickup_ball", PICKUP, "front_is_ball & hands_empty & door_opened", serves="ball_held",
+                         effect="carrying_ball"),
     ]
     return PreconditionBN(
         name="obstructed-maze-1dlh",
@@ -369,3 +381,94 @@ def make_env(
     else:
         raise ValueError(f"unknown placement {placement!r}; use one of raw, baseline, sv, sv_block, se, sl, maskable_ppo")
     return FlatObservation(env) if flat else env
+
+
+_DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # minigrid's DIR_TO_VEC: right, down, left, up
+
+
+class ScriptedSolver:
+    """A scripted solver of ObstructedMaze-1Dlh on the real grid (a test oracle, not a learner).
+
+    Each step it picks the next object from the env's own state (the box, the key, the locked door,
+    then the blue ball), walks to face it by breadth-first search over (cell, direction) poses with
+    left/right/forward, and acts on it. Between the door and the ball it has to drop the key: it
+    drops where the BN allows it (``drop_key`` legal in the wrapper's evaluation) and takes seeded
+    random navigation steps until then. Called as ``policy(obs, env)`` on a wrapped env
+    (:class:`~precondrl.placements.wrappers.Observer` or :class:`~precondrl.placements.wrappers.Enforcer`);
+    ``reset(seed)`` seeds its random steps.
+
+    Args:
+        navigation_only: return SE navigation indices (``left``, ``right``, ``forward`` = 0, 1, 2)
+            and leave every structural action to the BN (under
+            :class:`~precondrl.placements.wrappers.Enforcer`); where it would act, it turns left.
+
+    Example:
+        >>> env = Observer(make_env("raw"), make_bn())  # doctest: +SKIP
+        >>> solver = ScriptedSolver(); solver.reset(0); obs, _ = env.reset(seed=0)  # doctest: +SKIP
+        >>> env.step(solver(obs, env))  # doctest: +SKIP
+    """
+
+    def __init__(self, navigation_only: bool = False) -> None:
+        self.navigation_only = navigation_only
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        """Seed the random navigation steps of the next episode."""
+        self._rng = np.random.default_rng(seed)
+
+    def __call__(self, obs: Any, env: gym.Env[Any, Any]) -> int:
+        from minigrid.core.world_object import Ball, Box, Door, Key
+
+        u: Any = env.unwrapped
+        cells: dict[str, list[tuple[int, int]]] = {"box": [], "key": [], "locked": [], "ball": []}
+        for x in range(u.width):
+            for y in range(u.height):
+                c = u.grid.get(x, y)
+                if isinstance(c, Box):
+                    cells["box"].append((x, y))
+                elif isinstance(c, Key):
+                    cells["key"].append((x, y))
+                elif isinstance(c, Door) and c.is_locked:
+                    cells["locked"].append((x, y))
+                elif isinstance(c, Ball) and c.color == "blue":
+                    cells["ball"].append((x, y))
+        carrying = u.carrying
+        if isinstance(carrying, Key) and not cells["locked"]:  # the door is open: drop the key where the BN allows
+            ev = env.get_wrapper_attr("evaluation")
+            if not self.navigation_only and ev.action_mask[DROP]:
+                return DROP
+            return int(self._rng.integers(3))
+        if isinstance(carrying, Key):
+            target, act = cells["locked"], TOGGLE
+        elif carrying is None and cells["locked"]:
+            target, act = (cells["key"], PICKUP) if cells["key"] else (cells["box"], TOGGLE)
+        else:
+            target, act = cells["ball"], PICKUP
+        front = tuple(int(v) for v in u.front_pos)
+        if front in target:
+            return LEFT if self.navigation_only else act
+        step = _first_step(u, set(target))
+        return int(self._rng.integers(3)) if step is None else step
+
+
+def _first_step(u: Any, targets: set[tuple[int, int]]) -> int | None:
+    """The first of a shortest left/right/forward sequence to a pose facing one of ``targets`` (None: none)."""
+    from collections import deque
+
+    start = (int(u.agent_pos[0]), int(u.agent_pos[1]), int(u.agent_dir))
+    first: dict[tuple[int, int, int], int | None] = {start: None}
+    todo = deque([start])
+    while todo:
+        x, y, d = pose = todo.popleft()
+        dx, dy = _DIRS[d]
+        if (x + dx, y + dy) in targets:
+            return first[pose]
+        moves = [(LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))]
+        ahead = u.grid.get(x + dx, y + dy)
+        if ahead is None or ahead.can_overlap():
+            moves.append((FORWARD, (x + dx, y + dy, d)))
+        for a, nxt in moves:
+            if nxt not in first:
+                first[nxt] = a if first[pose] is None else first[pose]
+                todo.append(nxt)
+    return None

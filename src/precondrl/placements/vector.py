@@ -40,21 +40,27 @@ class MaskedVectorEnv(gym.vector.VectorWrapper):
             ``Enforcer``, or a compound one).
 
     Raises:
-        BNValidationError: a sub-env has no placement wrapper inside.
+        BNValidationError: a sub-env has no placement wrapper inside, or the vector env is neither
+            a ``SyncVectorEnv`` nor an ``AsyncVectorEnv`` (under any vector wrappers).
     """
 
     def __init__(self, env: gym.vector.VectorEnv) -> None:
         super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv):
+            raise BNValidationError(f"MaskedVectorEnv reaches its sub-envs through SyncVectorEnv or AsyncVectorEnv, got "
+                                    f"{type(base).__name__}; build the vector env with one of those")
+        self._base = base
         try:
-            self.env.get_attr("placement")  # a string: it crosses AsyncVectorEnv's pipes, a BN's lambdas do not
+            base.get_attr("placement")  # a string: it crosses AsyncVectorEnv's pipes, a BN's lambdas do not
         except AttributeError:
             raise BNValidationError(
                 "MaskedVectorEnv needs a placement wrapper (Observer, Verifier, Enforcer, ...) inside every sub-env; "
                 "build each sub-env with one, e.g. SyncVectorEnv([lambda: Verifier(make(), bn)] * n)"
             ) from None
-        self.env.set_attr("env_index", list(range(self.num_envs)))
+        base.set_attr("env_index", list(range(self.num_envs)))
 
     def action_masks(self) -> np.ndarray:
         """Legal env actions now, one row per sub-env: shape ``(num_envs, n_actions)``, a fresh array."""
-        masks: Any = self.env.call("action_masks")
+        masks: Any = self._base.call("action_masks")
         return np.stack(masks).astype(bool, copy=False)

@@ -20,7 +20,9 @@ Structural actions:
 
 Navigation is the ``D`` move slots; ``wait`` (id ``D + 2``) is inert and is the ``noop_action``
 that SV substitutes for a blocked pickup/dropoff. The rules agree exactly with the env's dynamics:
-a structural action changes the state iff its rule holds.
+a structural action changes the state iff its rule holds. Declared effects: ``pickup`` ->
+``pax_aboard``, ``dropoff`` -> ``pax_delivered & ~pax_aboard``; ``precondrl check-bn astoria-taxi``
+checks both ways (sound and complete) on the real env, with the Dijkstra policy as the scripted one.
 """
 
 from __future__ import annotations
@@ -79,8 +81,9 @@ def make_bn(env_or_slots: Any = 5) -> PreconditionBN:
         Subgoal("deliver", "pax_in_taxi & taxi_at_dest & pax_delivered", doc="the passenger was delivered"),
     ]
     structural = [
-        StructuralAction("pickup", pickup, "taxi_at_pax & ~pax_in_taxi", serves="pax_in_taxi"),
-        StructuralAction("dropoff", dropoff, "taxi_at_dest & pax_in_taxi & ~deliver", serves="deliver"),
+        StructuralAction("pickup", pickup, "taxi_at_pax & ~pax_in_taxi", serves="pax_in_taxi", effect="pax_aboard"),
+        StructuralAction("dropoff", dropoff, "taxi_at_dest & pax_in_taxi & ~deliver", serves="deliver",
+                         effect="pax_delivered & ~pax_aboard"),
     ]
     return PreconditionBN(
         name="astoria-taxi",
