@@ -1,6 +1,7 @@
 """Wrong grounding, measured: SV, SE and SL on ObstructedMaze-1Dlh under a NoisyBN.
 
 Usage: python benchmarks/minigrid/noisy_bn.py OUT.json EPISODES P[,P...] RUN_DIR...
+(resumable: rows already in OUT.json are kept and skipped)
 
 Each RUN_DIR is a trained run (its placement from config.json: ``baseline`` runs are evaluated as
 SV, ``se`` as SE, ``sl`` as SL). For every flip probability p the placement's BN is
@@ -24,10 +25,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from precondrl.core.noisy import NoisyBN
 from precondrl.domains import obstructed_maze as om
 from precondrl.experiments.runs import EVAL_SEED, load_agent, run_episodes
-from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier, verifier_masks
+from precondrl.placements.wrappers import verifier_masks
 
 PLACEMENT_OF = {"baseline": "sv", "se": "se", "sl": "sl"}
 
@@ -43,23 +43,11 @@ class Count:
 
 
 def noisy_env(placement: str, p: float, truth: Count, max_steps: int) -> gym.Env[Any, Any]:
-    """``placement`` over NoisyBN(p), with the true BN's Observer underneath (as ``om.make_env`` builds it)."""
-    bn = om.make_bn()
-    inner = Observer(gym.make(om.ENV_ID, max_steps=max_steps), bn, tracer=truth)
-    noisy = NoisyBN(bn, p)
-    if placement == "sv":
-        env: gym.Env[Any, Any] = Verifier(inner, noisy)
-    elif placement == "se":
-        env = PreconditionFeatures(Enforcer(inner, noisy), include="subgoal")
-    else:
-        env = PreconditionFeatures(Observer(inner, noisy), include="all")
-    return om.FlatObservation(env)
+    """``placement`` over NoisyBN(p), with the true BN's Observer underneath (p = 0 included)."""
+    return om.make_env(placement, max_steps=max_steps, bn_flip_p=p, truth_tracer=truth)
 
 
 def evaluate(run: Path, p: float, episodes: int) -> dict[str, Any]:
-    import precondrl  # noqa: F401  (minigrid ids are registered by make_env's import)
-    import minigrid  # noqa: F401
-
     agent, config = load_agent(run)
     placement = PLACEMENT_OF[config["placement"]]
     bn = om.make_bn()

@@ -341,3 +341,22 @@ def test_max_steps_is_config_and_flat_observation():
     assert obs[:980].reshape(49, 20)[:, :11].sum(1).tolist() == [1.0] * 49  # one type per cell
     assert obs[-(bn.n_subgoals + 1):].sum() == 1.0  # g* one-hot
     assert make_env("sl").observation_space.shape == (984 + bn.feature_dim + bn.n_subgoals + 1,)
+
+
+def test_bn_flip_p_puts_a_noisy_bn_over_an_observer_of_the_true_bn():
+    from precondrl import MemoryTracer
+    from precondrl.experiments.registry import get_domain
+
+    dom = get_domain("minigrid-om-1dlh")
+    own, truth = MemoryTracer(), MemoryTracer()
+    env = dom.make_env("sv", tracer=own, truth_tracer=truth, **dom.env_kwargs({"bn_flip_p": 0.1}))
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(1500):
+        _, _, term, trunc, _ = env.step(int(rng.integers(7)))
+        if term or trunc:
+            env.reset()
+    assert env.get_wrapper_attr("bn").flip_p == 0.1
+    assert own.counts()["illegal"] == 0 < truth.counts()["illegal"]  # SV keeps to its BN; the true BN disagrees
+    with pytest.raises(ValueError, match="bn_flip_p"):
+        dom.env_kwargs({"flip": 0.1})

@@ -353,6 +353,8 @@ def make_env(
     flat: bool = True,
     tracer: Any = None,
     bn: PreconditionBN | None = None,
+    bn_flip_p: float = 0.0,
+    truth_tracer: Any = None,
 ) -> gym.Env[Any, Any]:
     """Build ObstructedMaze-1Dlh for a placement.
 
@@ -361,15 +363,25 @@ def make_env(
     * ``sv``: a :class:`Verifier` (full action space); ``sv_block``: one that never auto-fires.
     * ``se``: an :class:`Enforcer` (Discrete(3)); g* is appended to the observation.
     * ``sl``: an :class:`Observer` with phi, sigma, g* appended to the observation.
+
+    ``bn_flip_p > 0`` (``--env-set bn_flip_p=P``) gives the placement a
+    :class:`~precondrl.core.noisy.NoisyBN` that misreads each predicate with probability P, and
+    puts an :class:`Observer` with the true BN underneath it: its trace (``truth_tracer``; giving
+    one builds this stack at P = 0 too) counts the structural actions that ran while their true
+    rule was false as ``illegal``.
     """
     import minigrid  # noqa: F401  (registers the MiniGrid ids)
 
+    from precondrl.core.noisy import NoisyBN
     from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier
 
     env = gym.make(ENV_ID, max_steps=max_steps)
     if placement == "raw":
         return env
     bn = bn or make_bn()
+    if bn_flip_p or truth_tracer is not None:
+        env = Observer(env, bn, tracer=truth_tracer)
+        bn = NoisyBN(bn, bn_flip_p, seed=0)  # re-seeded by every reset(seed=...)
     if placement == "se":
         env = PreconditionFeatures(Enforcer(env, bn, tracer=tracer), include="subgoal")
     elif placement in ("sv", "sv_block"):

@@ -62,7 +62,15 @@ def _minigrid() -> Domain:
         "se": {"env_steps": 10e6, "success_mean": 0.982, "success_std": 0.003, "norm_return": 0.92},
         "sl": {"env_steps": 10e6, "success_mean": 0.938, "success_std": 0.073, "norm_return": 0.88},
     }
-    return Domain("minigrid-om-1dlh", om.ENV_ID, om.make_env, om.make_bn, om.DEFAULT_MAX_STEPS, paper)
+    def options(cfg: dict[str, Any]) -> dict[str, Any]:
+        bad = sorted(set(cfg) - {"bn_flip_p"})
+        if bad:
+            raise ValueError(f"unknown minigrid-om-1dlh env option(s) {bad}; the only one is bn_flip_p (a NoisyBN's "
+                             "flip probability)")
+        return {"bn_flip_p": float(cfg["bn_flip_p"])}
+
+    return Domain("minigrid-om-1dlh", om.ENV_ID, om.make_env, om.make_bn, om.DEFAULT_MAX_STEPS, paper,
+                  env_options=options)
 
 
 def _fetch() -> Domain:
