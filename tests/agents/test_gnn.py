@@ -371,3 +371,31 @@ def test_vin_values_of_two_nets_in_one_loop_match_each_net_alone(graph):
     g_alone = torch.autograd.grad(alone.sum(), list(online.cost_net.parameters()))
     for a, b in zip(g_joint, g_alone, strict=True):
         torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("placement", ["se", "sl"])
+def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(tmp_path, net, placement):
+    cfg = dict(steps=2500, checkpoint_every=700, log_every=500, table_refresh=300, placement=placement)
+    full = GNNHERTrainer(_tiny(**cfg), network=net, run_dir=tmp_path / "full").train()
+
+    class Killed(Exception):
+        pass
+
+    def kill_past_1700(tr):  # the last checkpoint was at 1400; rows at 1500 and 2000 come after it
+        if tr.env_steps >= 1700:
+            raise Killed
+
+    with pytest.raises(Killed):
+        GNNHERTrainer(_tiny(**cfg), network=net, run_dir=tmp_path / "cut").train(callback=kill_past_1700)
+    resumed = GNNHERTrainer(_tiny(**cfg), network=net, run_dir=tmp_path / "cut")
+    assert resumed.env_steps == 1400
+    resumed.train()
+    for a, b in zip(full.model.parameters(), resumed.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert resumed.replay.total == full.replay.total and resumed.episodes == full.episodes
+
+    def metrics(run):
+        return [json.dumps({k: v for k, v in json.loads(line).items() if k != "wall_s"})
+                for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+    assert metrics(tmp_path / "full") == metrics(tmp_path / "cut")  # rows 1500, 2000 redone, not doubled

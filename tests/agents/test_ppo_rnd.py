@@ -170,3 +170,48 @@ class _Explodes(gym.Wrapper):
 def test_async_worker_errors_reach_the_learner():
     with pytest.raises(RuntimeError, match="env exploded"):
         PPORND(lambda: _Explodes(se_env()), PPORNDConfig(total_steps=1024, async_rollout=True, **TINY)).learn()
+
+
+@pytest.mark.parametrize("async_rollout", [False, True])
+def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(tmp_path, async_rollout):
+    import json
+
+    cfg = dict(total_steps=256 * 10, seed=0, checkpoint_every=3, async_rollout=async_rollout, **TINY)
+    full = PPORND(se_env, PPORNDConfig(**cfg))
+    full.learn(tmp_path / "full")
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_update_7(row):  # after update 7's row is logged, one update past the checkpoint at 6
+        if row["update"] == 7:
+            raise Killed
+
+    with pytest.raises(Killed):
+        PPORND(se_env, PPORNDConfig(**cfg)).learn(tmp_path / "cut", callback=kill_at_update_7)
+    resumed = PPORND(se_env, PPORNDConfig(**cfg))
+    rows = resumed.learn(tmp_path / "cut", resume=True)
+    assert [r["update"] for r in rows] == [7, 8, 9, 10]  # the rows logged after the checkpoint are redone
+    for k, v in full.net.state_dict().items():
+        assert torch.equal(v, resumed.net.state_dict()[k]), k
+    for k, v in full.rnd_pred.state_dict().items():
+        assert torch.equal(v, resumed.rnd_pred.state_dict()[k]), k
+
+    def metrics(run):
+        timing = {"sps", "rollout_s", "update_s"}
+        return [json.dumps({k: v for k, v in json.loads(line).items() if k not in timing})
+                for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+    assert metrics(tmp_path / "full") == metrics(tmp_path / "cut")  # episodes, successes, losses: every row
+
+
+def test_a_checkpoint_without_the_loop_state_still_resumes_on_fresh_env_seeds(tmp_path):
+    a = PPORND(se_env, PPORNDConfig(total_steps=512, seed=0, checkpoint_every=1, **TINY))
+    a.learn(tmp_path / "run")
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    del state["loop"]  # as written before the loop's state was kept
+    torch.save(state, tmp_path / "run" / "checkpoint.pt")
+    b = PPORND(se_env, PPORNDConfig(total_steps=1024, seed=0, checkpoint_every=1, **TINY))
+    with pytest.warns(UserWarning, match="restarts its envs on fresh seeds"):
+        rows = b.learn(tmp_path / "run", resume=True)
+    assert b.global_step == 1024 and [r["global_step"] for r in rows] == [768, 1024]

@@ -58,7 +58,10 @@ Placements (the policy only navigates):
   and combined with the navigation Q (as logits ``Q / sl_temperature``) by one joint argmax, no mask.
 
 Runs are resumable: ``config.json``, ``metrics.jsonl`` and an atomically written ``checkpoint.pt``
-(networks, optimisers, replay, RNG states, counters) in the run directory.
+(networks, optimisers, replay, RNG states, counters and, taken during :meth:`GNNHERTrainer.train`,
+the loop's own state: the envs mid-episode, their unfinished episodes, the cached Q tables, the
+schedule) in the run directory; a run killed and resumed from its last checkpoint trains exactly
+as the uninterrupted run (its ``metrics.jsonl`` rows after that checkpoint are dropped and redone).
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from precondrl.agents.runio import atomic_write
+from precondrl.agents.runio import atomic_write, checkpoint_error, dump_state, load_state, truncate_metrics
 from precondrl.core.errors import PrecondError
 
 __all__ = [
@@ -688,6 +691,14 @@ class QTablePolicy:
     def clear(self) -> None:
         self._tables.clear()
 
+    def cached(self) -> dict[int, np.ndarray]:
+        """The tables computed since the last :meth:`clear` (a lagged actor: a checkpoint keeps them)."""
+        return dict(self._tables)
+
+    def restore(self, tables: dict[int, np.ndarray]) -> None:
+        """Act from ``tables`` (from :meth:`cached`) until the next :meth:`clear`."""
+        self._tables = {int(g): np.asarray(t) for g, t in tables.items()}
+
     def move(self, here: int, goal: int) -> int:
         """Slot from node ``here`` towards ``goal`` (greedy, or random with probability ``epsilon``)."""
         row = self.table(goal)[int(here)]
@@ -829,6 +840,7 @@ class GNNHERTrainer:
         self.episodes = 0
         self.successes: list[float] = []
         self.wall_s = 0.0
+        self._loop: dict[str, Any] | None = None  # train()'s state at the last checkpoint taken inside it
         self.run_dir = None if run_dir is None else Path(run_dir)
         if self.run_dir is not None:
             self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -945,17 +957,30 @@ class GNNHERTrainer:
         total = c.steps if steps is None else int(steps)
         if total < 1:
             raise GNNConfigError(f"steps must be >= 1, got {steps!r}")
-        envs = self._make_envs()
+        if self.run_dir is not None:  # rows a killed run logged after its checkpoint are trained again
+            truncate_metrics(self.run_dir / METRICS, self.env_steps, key="env_steps")
         labeler = SLLabeler(self.bn) if c.placement == "sl" else None
         nav_only = c.placement == "sv"
-        obs = [e.reset()[0] for e in envs]
-        stage: list[list[list[int]]] = [[[], [], [], []] for _ in envs]
+        loop = self._loop if self._loop is not None and self._loop["env_steps"] == self.env_steps else None
+        restored = load_state(loop["envs"], "the training envs") if loop is not None else None
+        if loop is not None and restored is not None:  # resumed inside a train(): go on exactly where it was
+            envs, obs, stage = restored["envs"], restored["obs"], restored["stage"]
+            next_train, next_refresh, next_log = loop["next_train"], loop["next_refresh"], loop["next_log"]
+            same = loop["checkpoint_every"] == c.checkpoint_every  # a resume may change only when it writes
+            next_ck = loop["next_ck"] if same else self.env_steps + c.checkpoint_every
+            losses: list[float] = list(loop["losses"])
+            self.policy.restore(loop["tables"])
+        else:
+            envs = self._make_envs()
+            obs = [e.reset()[0] for e in envs]
+            stage = [[[], [], [], []] for _ in envs]
+            next_train = self.env_steps + c.train_every
+            next_refresh = self.env_steps + c.table_refresh
+            next_ck = self.env_steps + c.checkpoint_every
+            next_log = self.env_steps + c.log_every
+            losses = []
+        self._loop = None
         t0 = time.time()
-        next_train = self.env_steps + c.train_every
-        next_refresh = self.env_steps + c.table_refresh
-        next_ck = self.env_steps + c.checkpoint_every
-        next_log = self.env_steps + c.log_every
-        losses: list[float] = []
         while self.env_steps < total:
             eps = self.epsilon()
             raw = [ob["obs"] if isinstance(ob, dict) else ob for ob in obs]
@@ -1012,11 +1037,17 @@ class GNNHERTrainer:
                 next_ck += c.checkpoint_every
                 self.wall_s += time.time() - t0
                 t0 = time.time()
+                self._loop = {"env_steps": self.env_steps, "next_train": next_train, "next_refresh": next_refresh,
+                              "next_log": next_log, "next_ck": next_ck, "checkpoint_every": c.checkpoint_every,
+                              "losses": list(losses), "tables": self.policy.cached(),
+                              "envs": dump_state({"envs": envs, "obs": obs, "stage": stage}, "the training envs")}
                 self.save()
+                self._loop = None
             if callback is not None:
                 callback(self)
         for i in range(len(envs)):  # unfinished episodes still teach navigation
             self.replay.add_episode(*stage[i])
+        self._loop = None  # the final checkpoint ends the loop: a later train() starts a new one
         self.wall_s += time.time() - t0
         self.policy.clear()
         if self.run_dir is not None:
@@ -1051,6 +1082,8 @@ class GNNHERTrainer:
             "counters": {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes, "wall_s": self.wall_s},
             "successes": self.successes[-1000:],
         }
+        if self._loop is not None and self._loop["env_steps"] == self.env_steps:
+            state["loop"] = self._loop
         if self.p_head is not None:
             state["p_head"] = self.p_head.state_dict()
             state["p_optim"] = self.p_optim.state_dict()
@@ -1071,8 +1104,11 @@ class GNNHERTrainer:
                  "held_out_fraction", "split_seed", "seed")
 
     def _load(self, path: Path) -> None:
-        state = torch.load(path, weights_only=False)
-        old = state["config"]
+        try:
+            state = torch.load(path, weights_only=False)
+            old = state["config"]
+        except Exception as e:  # noqa: BLE001  (truncated zip, garbage bytes)
+            raise checkpoint_error(path, e) from e
         defaults = GNNHERConfig()  # fields added after a checkpoint was written take their defaults
         diff = [k for k in self._RELEVANT if old.get(k, getattr(defaults, k)) != getattr(self.config, k)]
         if diff:
@@ -1092,3 +1128,4 @@ class GNNHERTrainer:
             self.p_optim.load_state_dict(state["p_optim"])
             self.p_x, self.p_y, self.p_n = state["p_data"]["x"], state["p_data"]["y"], int(state["p_data"]["n"])
         self.policy.clear()
+        self._loop = state.get("loop")  # None in a final checkpoint, or one from before the loop was kept

@@ -18,6 +18,12 @@ Placements plug in without changing the loop:
 
 Throughput on 2 cores: ``async_rollout=True`` collects rollout k+1 in a worker process while the
 learner updates on rollout k (see :class:`_AsyncRollouts`).
+
+Resume: ``checkpoint.pt`` (written atomically) also holds the loop's own state, the update RNG,
+the episode log and the envs mid-episode (async: the worker's envs and RNGs and the parameters its
+rollout in flight acts with), so a run killed at any point and resumed with ``resume=True`` ends
+with the uninterrupted run's weights and ``metrics.jsonl`` (rows logged after the checkpoint are
+dropped and trained again; TensorBoard hides their events).
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from precondrl.agents.runio import atomic_write, truncate_metrics
+from precondrl.agents.runio import atomic_write, checkpoint_error, dump_state, load_state, truncate_metrics
 from precondrl.core.bn import PreconditionBN
 from precondrl.core.errors import CheckpointError, EmptyMaskError
 from precondrl.core.trace import EVENT_KINDS
@@ -263,6 +269,9 @@ class PPORND:
         self.global_step = 0
         self.act_rng = np.random.default_rng([config.seed, 2])  # act() without given uniforms
         self._rff: np.ndarray | None = None  # RND reward filter state (discounted intrinsic return per env)
+        # the training loop's own state at the last checkpoint (update RNG, episode log, the envs
+        # mid-episode): what makes a resumed run the uninterrupted one
+        self._loop_state: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -305,6 +314,8 @@ class PPORND:
             "ret_rms": self.ret_rms.state(), "update_idx": self.update_idx, "global_step": self.global_step,
             "config": asdict(self.cfg), "torch_rng": torch.get_rng_state(), "rff": self._rff,
         }
+        if self._loop_state is not None and self._loop_state["update_idx"] == self.update_idx:
+            s["loop"] = self._loop_state
         if self.cfg.rnd:
             s["rnd_target"] = self.rnd_target.state_dict()
             s["rnd_pred"] = self.rnd_pred.state_dict()
@@ -318,6 +329,7 @@ class PPORND:
         self.update_idx, self.global_step = int(s["update_idx"]), int(s["global_step"])
         torch.set_rng_state(s["torch_rng"])
         self._rff = s.get("rff")
+        self._loop_state = s.get("loop")  # None in checkpoints written before it was kept
         if self.cfg.rnd:
             self.rnd_target.load_state_dict(s["rnd_target"])
             self.rnd_pred.load_state_dict(s["rnd_pred"])
@@ -334,8 +346,8 @@ class PPORND:
         try:
             state = torch.load(path, weights_only=False)
             self.load_state_dict(state)
-        except Exception as e:
-            raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or from another config: {e}") from e
+        except Exception as e:  # noqa: BLE001  (truncated zip, garbage bytes, another config's shapes)
+            raise checkpoint_error(path, e) from e
 
     # ------------------------------------------------------------------ training
     def _intrinsic(self, next_obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
@@ -354,11 +366,13 @@ class PPORND:
         torch.set_num_threads(cfg.torch_threads)
         run = Path(run_dir) if run_dir is not None else None
         ckpt = run / "checkpoint.pt" if run else None
+        loop: dict[str, Any] | None = None
         if resume:
             if ckpt is None:
                 raise CheckpointError("resume needs a run directory")
             self.load(ckpt)
             truncate_metrics(run / "metrics.jsonl", self.global_step)  # type: ignore[operator]
+            loop = self._loop_state if self._loop_state and self._loop_state["update_idx"] == self.update_idx else None
         n, T = cfg.n_envs, cfg.n_steps
         batch = n * T
         n_updates = max(1, cfg.total_steps // batch)
@@ -366,16 +380,35 @@ class PPORND:
             warnings.warn(f"checkpoint_every={cfg.checkpoint_every} counts PPO updates ({batch} env steps each), more "
                           f"than this run's {n_updates}: it checkpoints only at the end. For a checkpoint every K env "
                           f"steps set checkpoint_every=K // {batch}.", stacklevel=2)
-        env_seed = cfg.seed * 10_000 + self.update_idx * n  # fresh seeds after a resume
+        if self.update_idx >= n_updates:  # a finished run: nothing left to train
+            return []
+
+        def checkpoint_due(update_idx: int) -> bool:
+            return ckpt is not None and (update_idx % cfg.checkpoint_every == 0 or update_idx == n_updates)
+
+        kind = "async" if cfg.async_rollout else "sync"
+        if resume and (loop is None or loop.get("kind") != kind):
+            warnings.warn(f"checkpoint {str(ckpt)!r} does not hold the {kind} training loop's state (written by an "
+                          "older version or another rollout mode): the resumed run restarts its envs on fresh seeds "
+                          "and is not the uninterrupted run", stacklevel=2)
+            loop = None
+        # without a saved loop (a fresh run, an old checkpoint): seeds from the update index, as ever
+        env_seed = cfg.seed * 10_000 + self.update_idx * n
         rng = np.random.default_rng(cfg.seed + self.update_idx)
+        if loop is not None:
+            rng.bit_generator.state = loop["np_rng"]
         source: _SyncRollouts | _AsyncRollouts  # started first: the worker forks before any writer thread
         if cfg.async_rollout:
-            source = _AsyncRollouts(self, env_seed, np.random.default_rng([cfg.seed, self.update_idx, 1]))
+            source = _AsyncRollouts(self, env_seed, np.random.default_rng([cfg.seed, self.update_idx, 1]),
+                                    checkpoint_due, loop["rollout"] if loop else None)
         else:
-            source = _SyncRollouts(self, env_seed, rng)
-        writer = _tb_writer(run) if run else None
+            source = _SyncRollouts(self, env_seed, rng, loop["rollout"] if loop else None)
+        # a resume hides the TensorBoard events logged after its checkpoint (they are trained again)
+        writer = _tb_writer(run, self.global_step + 1 if resume else None) if run else None
         metrics_fh = (run / "metrics.jsonl").open("a") if run else None
         episodes = _EpisodeLog()
+        if loop is not None:
+            episodes.load(loop["episodes"])
         rows: list[dict[str, Any]] = []
         bar = _progress(n_updates * batch, self.global_step) if progress else None
         t0, step0 = time.perf_counter(), self.global_step
@@ -431,7 +464,9 @@ class PPORND:
                     bar.set_postfix(sps=f"{sps:.0f}", success=f"{row['success_recent']:.2f}")
                 if callback:
                     callback(row)
-                if ckpt and (self.update_idx % cfg.checkpoint_every == 0 or self.update_idx == n_updates):
+                if ckpt and checkpoint_due(self.update_idx):
+                    self._loop_state = {"update_idx": self.update_idx, "kind": kind, "np_rng": rng.bit_generator.state,
+                                        "episodes": episodes.state(), "rollout": source.snapshot()}
                     self.save(ckpt)
         finally:
             source.close()
@@ -529,10 +564,16 @@ class _Rollout:
 class _Collector:
     """Steps ``n_envs`` envs for one rollout with ``net`` (the behaviour policy) into a :class:`_Rollout`."""
 
-    def __init__(self, agent: PPORND, net: ActorCritic, env_seed: int, rng: np.random.Generator) -> None:
+    def __init__(self, agent: PPORND, net: ActorCritic, env_seed: int, rng: np.random.Generator,
+                 saved: bytes | None = None) -> None:
         self.cfg, self.sl, self.net, self.rng = agent.cfg, agent.sl, net, rng
-        self.envs = [agent.make_env() for _ in range(agent.cfg.n_envs)]
-        self.obs = np.stack([e.reset(seed=env_seed + i)[0] for i, e in enumerate(self.envs)]).astype(np.float32)
+        restored = load_state(saved, "the training envs")
+        if restored is not None and len(restored["envs"]) == agent.cfg.n_envs:  # the envs as they were, mid-episode
+            self.envs: list[gym.Env[Any, Any]] = restored["envs"]
+            self.obs: np.ndarray = restored["obs"]
+        else:
+            self.envs = [agent.make_env() for _ in range(agent.cfg.n_envs)]
+            self.obs = np.stack([e.reset(seed=env_seed + i)[0] for i, e in enumerate(self.envs)]).astype(np.float32)
         if self.sl is not None:
             self.struct_ids = np.array([sa.action for sa in self.sl.bn.structural])
             self.nav_ids = np.asarray(self.sl.bn.navigation)
@@ -573,6 +614,10 @@ class _Collector:
         buf.last_vext[:], buf.last_vint[:] = ve_last.numpy(), vi_last.numpy()
         return finished
 
+    def dump(self) -> bytes | None:
+        """The envs mid-episode and their current observations, for a checkpoint."""
+        return dump_state({"envs": self.envs, "obs": self.obs}, "the training envs")
+
     def close(self) -> None:
         for e in self.envs:
             e.close()
@@ -581,13 +626,18 @@ class _Collector:
 class _SyncRollouts:
     """The plain PPO schedule: each rollout is collected with the current net, then the update runs."""
 
-    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator) -> None:
-        self.collector = _Collector(agent, agent.net, env_seed, rng)
+    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator,
+                 state: dict[str, Any] | None = None) -> None:
+        self.collector = _Collector(agent, agent.net, env_seed, rng, state["envs"] if state else None)
         cfg = agent.cfg
         self.buf = _Rollout.zeros(cfg.n_steps, cfg.n_envs, agent.obs_dim, agent.n_policy)
 
     def next(self, more: bool) -> tuple[_Rollout, list[tuple[float, dict[str, int]]]]:
         return self.buf, self.collector.collect(self.buf)
+
+    def snapshot(self) -> dict[str, Any]:
+        """What a resume needs to go on with the next rollout (the update RNG is saved beside)."""
+        return {"envs": self.collector.dump()}
 
     def close(self) -> None:
         self.collector.close()
@@ -596,24 +646,37 @@ class _SyncRollouts:
 class _AsyncRollouts:
     """Rollout k+1 is collected in a worker process (own envs, a shared-memory copy of the net) while
     the learner updates on rollout k: two rollout buffers alternate, the worker acts with the
-    parameters published before its rollout started (one update behind the learner)."""
+    parameters published before its rollout started (one update behind the learner).
 
-    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator) -> None:
+    A checkpoint taken after update k must let a resume go on with rollout k+1, which the worker is
+    already collecting: so the worker sends its state (envs, RNGs) at the end of each rollout whose
+    update ``checkpoint_due``, and :meth:`snapshot` adds the parameters rollout k+1 runs with.
+    """
+
+    def __init__(self, agent: PPORND, env_seed: int, rng: np.random.Generator,
+                 checkpoint_due: Callable[[int], bool] = lambda u: False, state: dict[str, Any] | None = None) -> None:
         import copy
         import multiprocessing as mp
 
         self.agent = agent
         cfg = agent.cfg
-        self.shared_net = copy.deepcopy(agent.net).share_memory()
+        self.shared_net = copy.deepcopy(agent.net)
+        if state is not None and state.get("behaviour_net") is not None:  # a resume: the net rollout k+1 runs with
+            self.shared_net.load_state_dict(state["behaviour_net"])
+        self.shared_net.share_memory()
         self.bufs = [_Rollout.zeros(cfg.n_steps, cfg.n_envs, agent.obs_dim, agent.n_policy, shared=True)
                      for _ in range(2)]
+        self.due = checkpoint_due
+        self.worker_state: dict[str, Any] | None = None  # the worker's, at the end of the last rollout received
         ctx = mp.get_context("fork")  # the env factory is a closure: inherit it, never pickle it
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_rollout_worker, args=(agent, self.shared_net, self.bufs, env_seed, rng, child),
-                                daemon=True)
+        self.proc = ctx.Process(target=_rollout_worker, daemon=True,
+                                args=(agent, self.shared_net, self.bufs, env_seed, rng, child,
+                                      state.get("worker") if state else None))
         self.proc.start()
         child.close()
-        self.conn.send(("collect", 0))
+        self.rollout = agent.update_idx  # index of the rollout the worker collects
+        self.conn.send(("collect", 0, self.due(self.rollout + 1)))
 
     def _publish(self) -> None:
         with torch.no_grad():
@@ -624,16 +687,22 @@ class _AsyncRollouts:
         msg = self.conn.recv()
         if msg[0] == "error":
             raise RuntimeError(f"the rollout worker failed:\n{msg[1]}")
-        slot, finished = msg[1], msg[2]
+        slot, finished, self.worker_state = msg[1], msg[2], msg[3]
         if more:  # start the next rollout before this one's update: that is the overlap
             self._publish()
-            self.conn.send(("collect", 1 - slot))
+            self.rollout += 1
+            self.conn.send(("collect", 1 - slot, self.due(self.rollout + 1)))
         return self.bufs[slot], finished
+
+    def snapshot(self) -> dict[str, Any]:
+        """The worker's state after the rollout just received and the parameters of the one it collects now."""
+        net = {k: v.detach().clone() for k, v in self.shared_net.state_dict().items()}
+        return {"worker": self.worker_state, "behaviour_net": net}
 
     def close(self) -> None:
         if self.proc.is_alive():
             try:
-                self.conn.send(("close", None))
+                self.conn.send(("close", None, False))
             except OSError:  # the worker is already gone
                 pass
             self.proc.join(timeout=10)
@@ -643,22 +712,35 @@ class _AsyncRollouts:
 
 
 def _rollout_worker(agent: PPORND, net: ActorCritic, bufs: list[_Rollout], env_seed: int,
-                    rng: np.random.Generator, conn: Any) -> None:
+                    rng: np.random.Generator, conn: Any, state: dict[str, Any] | None = None) -> None:
     import traceback
 
     torch.set_num_threads(1)
     collector = None
     try:
-        collector = _Collector(agent, net, env_seed, rng)
+        saved = None
+        if state is not None:  # a resume: the worker's RNGs and envs as they were after its last rollout
+            rng.bit_generator.state = state["rng"]
+            torch.set_rng_state(torch.from_numpy(np.array(state["torch_rng"], dtype=np.uint8)))
+            saved = state["envs"]
+        collector = _Collector(agent, net, env_seed, rng, saved)
         while True:
-            cmd, slot = conn.recv()
+            cmd, slot, snapshot = conn.recv()
             if cmd == "close":
                 break
-            conn.send(("done", slot, collector.collect(bufs[slot])))
-    except (EOFError, KeyboardInterrupt):
+            finished = collector.collect(bufs[slot])
+            mine = None
+            if snapshot:  # the learner checkpoints after this rollout's update
+                mine = {"envs": collector.dump(), "rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state().numpy().copy()}
+            conn.send(("done", slot, finished, mine))
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):  # the learner is gone (killed, or closed its end)
         pass
     except Exception:  # noqa: BLE001  (report to the learner, which raises)
-        conn.send(("error", traceback.format_exc()))
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except OSError:
+            pass
     finally:
         if collector is not None:
             collector.close()
@@ -696,6 +778,14 @@ class _EpisodeLog:
         self.n = 0
         self.recent: deque[tuple[float, float, dict[str, int]]] = deque(maxlen=100)
 
+    def state(self) -> dict[str, Any]:
+        return {"n": self.n, "recent": list(self.recent)}
+
+    def load(self, state: dict[str, Any]) -> None:
+        self.n = int(state["n"])
+        self.recent.clear()
+        self.recent.extend(tuple(r) for r in state["recent"])  # type: ignore[misc]
+
     def add(self, final_reward: float, counts: dict[str, int]) -> None:
         self.n += 1
         self.recent.append((float(final_reward > 0), float(final_reward), counts))
@@ -713,12 +803,13 @@ class _EpisodeLog:
         return out
 
 
-def _tb_writer(run: Path) -> Any:
+def _tb_writer(run: Path, purge_step: int | None = None) -> Any:
+    """TensorBoard's writer; ``purge_step``: hide events a killed session logged at or after that step."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # tensorboard is optional
         return None
-    return SummaryWriter(str(run / "tb"))
+    return SummaryWriter(str(run / "tb"), purge_step=purge_step)
 
 
 def _progress(total: int, initial: int) -> Any:

@@ -68,7 +68,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.sac.policies import MultiInputPolicy
 
-from precondrl.agents.runio import atomic_write, truncate_metrics
+from precondrl.agents.runio import CheckpointFiles, atomic_write, checkpoint_error, recover_checkpoint, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
 ACTION_LOG = "replay_actions.npz"
@@ -422,6 +422,19 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
             "success": [int(x) for x in successes]}
 
 
+def _purge_tensorboard(model: Any, step: int) -> None:
+    """Hide the TensorBoard events an interrupted session logged at or after ``step`` (what
+    ``SummaryWriter(purge_step=...)`` does; SB3 opens its writer without one)."""
+    from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+    for fmt in getattr(model.logger, "output_formats", ()):
+        if isinstance(fmt, TensorBoardOutputFormat):
+            from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+
+            writer: Any = fmt.writer
+            writer.file_writer.add_event(Event(step=step, session_log=SessionLog(status=SessionLog.START)))
+
+
 class _EvalCallback(BaseCallback):
     def __init__(self, agent: SACHERAgent, fh: Any, rows: list[dict[str, Any]]) -> None:
         super().__init__()
@@ -437,6 +450,8 @@ class _EvalCallback(BaseCallback):
         self.step0 = n
         self.next_eval = (n // cfg.eval_every + 1) * cfg.eval_every
         self.next_ckpt = (n // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+        if n > 0:
+            _purge_tensorboard(self.model, n + 1)
 
     def _on_step(self) -> bool:
         cfg = self.agent.cfg
@@ -488,7 +503,7 @@ class SACHERAgent:
             self.obs_norm = VecNormalize(self.envs, norm_obs=True, norm_reward=False, clip_obs=5.0, gamma=config.gamma)
         self.run: Path | None = None
         self.model: Any = None
-        self.on_save: Callable[[Path], None] | None = None  # e.g. also save the SL head
+        self.on_save: Callable[[CheckpointFiles], None] | None = None  # e.g. also save the SL head (in the same commit)
         self.on_resume: Callable[[Path], None] | None = None  # e.g. restore the SL head
         self._resets: list[int] = []  # buffer positions where a resume from the pickle reset the env
 
@@ -532,21 +547,25 @@ class SACHERAgent:
         return model
 
     def save_checkpoint(self) -> None:
-        """Write the model, its replay buffer (and normaliser, and ``on_save``'s files), each atomically."""
+        """Write the model, its replay buffer, action log (and normaliser, and ``on_save``'s files) as one
+        checkpoint: all of them or, if the process dies before the commit, none
+        (:class:`~precondrl.agents.runio.CheckpointFiles`), so a model never resumes with another step's buffer."""
         if self.run is None:
             raise CheckpointError("save_checkpoint needs a run directory: pass one to learn()")
-        atomic_write(self.run / "checkpoint.zip", self.model.save)
-        atomic_write(self.run / "replay_buffer.pkl", self.model.save_replay_buffer)
+        files = CheckpointFiles(self.run)
+        files.write(self.run / "checkpoint.zip", self.model.save)
+        files.write(self.run / "replay_buffer.pkl", self.model.save_replay_buffer)
         log, n = self.run / ACTION_LOG, self._stored()
         if n is None:  # overwritten transitions cannot be replayed
-            log.unlink(missing_ok=True)
+            files.remove(log)
         else:
-            atomic_write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n, self._resets))
+            files.write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n, self._resets))
         if self.obs_norm is not None:
             obs_norm = self.obs_norm
-            atomic_write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
+            files.write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
         if self.on_save is not None:
-            self.on_save(self.run)
+            self.on_save(files)
+        files.commit()
 
     def _stored(self) -> int | None:
         """Transitions in the buffer, in the order they were added; ``None`` once it has wrapped around."""
@@ -570,7 +589,7 @@ class SACHERAgent:
                 resets = {int(r) for r in data["resets"]} if "resets" in data else set()
                 fingerprint = data["fingerprint"] if "fingerprint" in data else None
         except Exception as e:  # noqa: BLE001
-            raise CheckpointError(f"action log {str(path)!r} is corrupt: {e}") from e
+            raise checkpoint_error(path, e, "action log") from e
         model, venv = self.model, self.venv
         want = (venv.num_envs, *model.action_space.shape)
         if actions.shape[1:] != want:
@@ -607,6 +626,7 @@ class SACHERAgent:
 
     def load(self, path: str | Path) -> None:
         path = Path(path)
+        recover_checkpoint(path.parent)  # a checkpoint whose commit was interrupted: finish it first
         if not path.exists():
             raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first or drop --resume")
         if self.obs_norm is not None:
@@ -614,14 +634,17 @@ class SACHERAgent:
         try:
             self.model = sac_class(self.cfg.backend, self.cfg.torch_threads, self.cfg.algo).load(path, env=self.venv)
         except Exception as e:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: {e}") from e
+            raise checkpoint_error(path, e) from e
 
     def _load_obs_norm(self, path: Path) -> None:
         from stable_baselines3.common.vec_env import VecNormalize
 
         if not path.exists():
             raise CheckpointError(f"{str(path)!r} is missing: a normalize_obs=True checkpoint needs its statistics")
-        self.obs_norm = VecNormalize.load(str(path), self.envs)
+        try:
+            self.obs_norm = VecNormalize.load(str(path), self.envs)
+        except Exception as e:  # noqa: BLE001
+            raise checkpoint_error(path, e, "observation normaliser") from e
 
     def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
@@ -637,7 +660,7 @@ class SACHERAgent:
                 try:
                     self.model.load_replay_buffer(buf)
                 except Exception as e:  # noqa: BLE001
-                    raise CheckpointError(f"replay buffer {str(buf)!r} is corrupt: {e}") from e
+                    raise checkpoint_error(buf, e, "replay buffer") from e
                 # SB3 cuts the buffer's last episode and training resets the env (seeded): log where
                 pos = int(self.model.replay_buffer.pos)
                 self._resets = [*_logged_resets(log, pos), pos]

@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
 __all__ = ["MaskablePPOAgent"]
@@ -56,8 +57,9 @@ class MaskablePPOAgent:
                 raise CheckpointError(f"checkpoint {ckpt} does not exist; train first or drop --resume")
             try:
                 self.model = MaskablePPO.load(ckpt, env=self.venv)
-            except Exception as e:
-                raise CheckpointError(f"checkpoint {ckpt} is corrupt: {e}") from e
+            except Exception as e:  # noqa: BLE001
+                raise checkpoint_error(ckpt, e) from e
+            truncate_metrics(ckpt.parent / "metrics.jsonl", int(self.model.num_timesteps))  # rows after it: redone
         else:
             self.model = self._new_model(str(run / "tb") if run else None)
         rows: list[dict[str, Any]] = []
@@ -74,7 +76,7 @@ class MaskablePPOAgent:
                     fh.write(json.dumps(row) + "\n")
                     fh.flush()
                 if ckpt is not None and len(rows) % 25 == 0:
-                    inner.model.save(ckpt)
+                    atomic_write(ckpt, inner.model.save)
 
             def _on_step(inner) -> bool:
                 return True
@@ -82,7 +84,7 @@ class MaskablePPOAgent:
         remaining = max(0, total_steps - int(self.model.num_timesteps))
         self.model.learn(remaining, callback=_Log(), reset_num_timesteps=not resume, progress_bar=progress)
         if ckpt is not None:
-            self.model.save(ckpt)
+            atomic_write(ckpt, self.model.save)
         if fh:
             fh.close()
         return rows
@@ -91,8 +93,11 @@ class MaskablePPOAgent:
         from sb3_contrib import MaskablePPO
 
         if not Path(path).exists():
-            raise CheckpointError(f"checkpoint {path} does not exist")
-        self.model = MaskablePPO.load(path)
+            raise CheckpointError(f"checkpoint {str(path)!r} does not exist; train first")
+        try:
+            self.model = MaskablePPO.load(path)
+        except Exception as e:  # noqa: BLE001
+            raise checkpoint_error(Path(path), e) from e
 
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False) -> np.ndarray:
         actions, _ = self.model.predict(obs, action_masks=masks, deterministic=deterministic)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import json
 import platform
+import shutil
 import subprocess
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict
 from importlib import metadata
@@ -20,6 +22,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from precondrl.agents.runio import atomic_write, checkpoint_error, recover_checkpoint, truncate_metrics
 from precondrl.core.errors import CheckpointError, PrecondError
 from precondrl.core.trace import EVENT_KINDS, JsonlTracer
 from precondrl.experiments.registry import PLACEMENTS, get_domain
@@ -113,7 +116,7 @@ def _build_sac(config: dict[str, Any]) -> Any:
     """SAC+HER for a compound-action domain; SL's head lives in the training env and is saved beside."""
     import torch
 
-    from precondrl.agents.runio import atomic_write
+    from precondrl.agents.runio import CheckpointFiles
     from precondrl.agents.sac_her import SACHERAgent, SACHERConfig
     from precondrl.placements.compound_learner import CompoundLearner
 
@@ -131,16 +134,20 @@ def _build_sac(config: dict[str, Any]) -> Any:
         head = learner.head
         agent.eval_env_fns["main"] = lambda: dom.make_env(placement, sl_head=head, sl_training=False, **kw)
 
-        def save_head(run: Path) -> None:  # sl_head.pt for evaluation, sl_learner.pt to resume online learning
-            atomic_write(run / "sl_head.pt", lambda tmp: torch.save(head.state_dict(), tmp))
-            atomic_write(run / "sl_learner.pt", lambda tmp: torch.save(learner.state_dict(), tmp))
+        def save_head(files: CheckpointFiles) -> None:  # sl_head.pt for evaluation, sl_learner.pt to resume
+            # online learning; committed with the model, so the head is always the model's step's
+            files.write(files.run / "sl_head.pt", lambda tmp: torch.save(head.state_dict(), tmp))
+            files.write(files.run / "sl_learner.pt", lambda tmp: torch.save(learner.state_dict(), tmp))
 
         def resume_head(run: Path) -> None:
             path = run / "sl_learner.pt"
             if not path.exists():
                 raise CheckpointError(f"{str(path)!r} is missing: an SL run resumes with its P_psi; "
                                       "train from scratch without --resume")
-            learner.load_state_dict(torch.load(path, weights_only=False))
+            try:
+                learner.load_state_dict(torch.load(path, weights_only=False))
+            except Exception as e:  # noqa: BLE001
+                raise checkpoint_error(path, e, "SL learner") from e
 
         agent.on_save, agent.on_resume = save_head, resume_head
     if placement == "baseline":  # the SV curve: the baseline's weights under the verifier, same seeds
@@ -234,8 +241,36 @@ def _resumed_config(run: Path, env_id: str, placement: str, steps: int, seed: in
             raise PrecondError(f"--set {k}={v!r}: {k} is a positive whole number")
     if overrides:
         config["agent_config"] = {**config["agent_config"], **overrides}
-        (run / "config.json").write_text(json.dumps(config, indent=2))
+        _write_json(run / "config.json", config)
     return config
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    """``config.json``, ``meta.json``: written atomically, so a killed run never leaves half of one."""
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2)))
+
+
+def _checkpoint_path(run: Path, config: dict[str, Any]) -> Path:
+    """Where the run's agent keeps its (last) checkpoint."""
+    if config.get("agent") == "gnn_her":
+        return run / "agent" / "checkpoint.pt"
+    zipped = config["placement"] == "maskable_ppo" or config.get("agent") == "sac_her"
+    return run / ("checkpoint.zip" if zipped else "checkpoint.pt")
+
+
+def _resume_or_restart(run: Path, config: dict[str, Any]) -> bool:
+    """Whether a ``--resume`` has a checkpoint to resume from. A run killed before its first
+    checkpoint has none: it starts over (same seed, so the same run), its rows and events dropped."""
+    ckpt = _checkpoint_path(run, config)
+    recover_checkpoint(ckpt.parent)  # a checkpoint whose commit was interrupted (SAC+HER's files): finish it
+    if ckpt.exists():
+        return True
+    warnings.warn(f"{str(run)!r} has no checkpoint yet ({ckpt.name}: it was stopped before its first one); "
+                  "--resume starts it over with its own config and seed", stacklevel=3)
+    truncate_metrics(run / "metrics.jsonl", -1)
+    truncate_metrics(run / "agent" / "metrics.jsonl", -1, key="env_steps")
+    shutil.rmtree(run / "tb", ignore_errors=True)
+    return False
 
 
 def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
@@ -247,7 +282,8 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
 
     Raises:
         UnknownEnvError: unknown ENV id.
-        CheckpointError: ``resume`` without a readable checkpoint.
+        CheckpointError: ``resume`` without a run in ``out``, or with a checkpoint that cannot be read
+            (a run stopped before its first checkpoint has none: ``resume`` then starts it over, warning).
         PrecondError: the directory already holds a run and ``resume`` is False; or a resume asks for
             another placement, seed, steps, horizon or domain options than the run's, or for an
             ``agent_overrides`` key outside :data:`RESUME_KEYS`.
@@ -271,16 +307,22 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
                   "agent": "maskable_ppo" if placement == "maskable_ppo" else dom.agent,
                   "agent_config": agent_cfg, **({"env_config": dict(env_config)} if env_config else {})}
         run.mkdir(parents=True, exist_ok=True)
-        cfg_path.write_text(json.dumps(config, indent=2))
+        _write_json(cfg_path, config)
     meta_path = run / "meta.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    try:
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    except ValueError as e:  # only by hand: it is written atomically
+        raise checkpoint_error(meta_path, e, "run metadata") from e
     meta.setdefault("sessions", []).append({"git_commit": _git_commit(), "versions": _versions(),
                                             "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "resume": resume})
-    meta_path.write_text(json.dumps(meta, indent=2))
+    _write_json(meta_path, meta)
     if placement in ("greedy", "dijkstra"):
         raise PrecondError(f"{placement!r} is a reference row: it is not trained; `precondrl eval` of any taxi run "
                            "writes it beside the agent's row")
     session = meta["sessions"][-1]
+    if resume and not _resume_or_restart(run, config):
+        resume = False
+        session["restarted"] = True  # --resume found no checkpoint: trained from the start
     session["raw_env_steps_per_s_before"] = raw_env_rate(env_id)
     t0 = time.perf_counter()
     if dom.agent == "gnn_her":
@@ -305,7 +347,7 @@ def _finish(run: Path, meta: dict[str, Any], session: dict[str, Any], env_id: st
     raw = 0.5 * (session["raw_env_steps_per_s_before"] + session["raw_env_steps_per_s_after"])
     session["train_to_raw_ratio"] = round(session["train_steps_per_s"] / raw, 3)
     meta["finished"] = True
-    (run / "meta.json").write_text(json.dumps(meta, indent=2))
+    _write_json(run / "meta.json", meta)
     return run
 
 
