@@ -1,4 +1,4 @@
-"""``precondrl`` command line: train, eval, table, bench, bn, check-bn, audit, demo.
+"""``precondrl`` command line: train, eval, table, report, bench, bn, check-bn, audit, demo.
 
 Exit status: 0 on success; 1 when ``check-bn`` finds an unsound rule or a dead action, or when
 ``audit`` finds a violation; 2 on an error (bad ENV id, option or path).
@@ -9,6 +9,7 @@ Examples::
     precondrl eval runs/minigrid-om-1dlh/se-s0 --episodes 500
     precondrl eval runs/minigrid-om-1dlh/baseline-s0 --placement sv
     precondrl table minigrid-om-1dlh --json
+    precondrl report --out benchmarks/report
     precondrl bench overhead minigrid-om-1dlh
     precondrl bn minigrid-om-1dlh --png bn.png
     precondrl check-bn minigrid-om-1dlh --episodes 50
@@ -79,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("env")
     tb.add_argument("--json", action="store_true")
     tb.add_argument("--results", default="benchmarks/results")
+
+    rp = sub.add_parser("report", help="every domain's tables, statistics, curves, BNs, traces and provenance as "
+                                       "one self-contained HTML page plus Markdown")
+    rp.add_argument("--results", action="append", default=None, metavar="DIR|ENV=DIR",
+                    help="results folder of every domain (DIR/ENV/...) or of one (ENV=DIR); repeatable; default: the "
+                         "canonical folders (precondrl.experiments.report.CANONICAL_RESULTS)")
+    rp.add_argument("--out", default="benchmarks/report", help="output folder (default benchmarks/report)")
+    rp.add_argument("--reps", type=int, default=None, help="bootstrap replications per interval (default 2000)")
+    rp.add_argument("--seed", type=int, default=None, help="bootstrap seed (default 0)")
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="what", required=True)
@@ -159,6 +169,16 @@ def _cmd_table(a: argparse.Namespace) -> None:
 
     rows = collect_rows(a.env, a.results)
     print(json.dumps(rows, indent=1) if a.json else format_table(a.env, rows))
+
+
+def _cmd_report(a: argparse.Namespace) -> None:
+    from precondrl.experiments import stats
+    from precondrl.experiments.report import build_report, resolve_results
+
+    page, md = build_report(resolve_results(a.results), a.out,
+                            reps=stats.DEFAULT_REPS if a.reps is None else a.reps,
+                            seed=stats.DEFAULT_SEED if a.seed is None else a.seed)
+    print(f"report written to {page} and {md}")
 
 
 def _cmd_plot(a: argparse.Namespace) -> None:
@@ -252,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             demo(a.steps, a.episodes, a.out)
         else:
             cmds = {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn,
-                    "plot": _cmd_plot, "check-bn": _cmd_check_bn, "audit": _cmd_audit}
+                    "plot": _cmd_plot, "check-bn": _cmd_check_bn, "audit": _cmd_audit, "report": _cmd_report}
             return int(cmds[a.cmd](a) or 0)
     except PrecondError as err:
         print(f"precondrl: error: {err}", file=sys.stderr)

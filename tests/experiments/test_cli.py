@@ -89,7 +89,7 @@ def test_bad_set_override(capsys):
 
 def test_env_options_are_validated_and_recorded(tmp_path, capsys):
     assert main(["train", ENV, "--env-set", "hover=0.04", "--out", str(tmp_path / "a"), "--no-progress"]) == 2
-    assert "takes no env options" in capsys.readouterr().err
+    assert "the only one is bn_flip_p" in capsys.readouterr().err  # ObstructedMaze takes a NoisyBN flip probability only
     pytest.importorskip("gymnasium_robotics")
     assert main(["train", "fetch-pick-place", "--env-set", "hoover=0.04", "--out", str(tmp_path / "b"),
                  "--no-progress"]) == 2

@@ -70,3 +70,23 @@ def test_a_variant_row_names_its_paper_placement_and_sits_beside_the_papers_numb
     assert se_line.split("|")[1].split()[:2] == ["100k", "97.0"]  # the paper's SE row
     assert not any(x.startswith("SE: ") for x in lines)  # no "(no result yet)" row for SE
     assert any(x.startswith("SL: ") and "no result yet" in x for x in lines)
+
+
+def test_every_row_carries_its_iqm_and_bootstrap_interval_over_seeds(tmp_path, capsys):
+    for s, succ in enumerate((0.5, 0.7, 0.9, 1.0)):
+        _run(tmp_path, f"baseline-s{s}", "baseline", s, [0.2, succ], success=succ)
+    _run(tmp_path, "se_targets-s0", "se_targets", 0, [1.0, 1.0], success=1.0)
+    assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    base = rows["baseline"]
+    assert base["seeds"] == [0, 1, 2, 3] and base["success_runs"] == [0.5, 0.7, 0.9, 1.0]
+    assert abs(base["iqm"] - 0.8) < 1e-12  # 4 runs: the trimmed mean drops the lowest and the highest
+    assert 0.5 <= base["ci_low"] < base["iqm"] < base["ci_high"] <= 1.0 and base["ci_level"] == 0.95
+    se = rows["se_targets"]
+    assert se["iqm"] == se["ci_low"] == se["ci_high"] == 1.0 and se["n_seeds"] == 1
+    assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
+    assert {r["method"]: r for r in json.loads(capsys.readouterr().out)} == rows  # seeded: same files, same interval
+    assert main(["table", ENV, "--results", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "IQM [95% CI]" in out and f"80.0 [{100 * base['ci_low']:.1f}, {100 * base['ci_high']:.1f}]" in out
+    assert "100.0 [100.0, 100.0]" in next(x for x in out.splitlines() if x.startswith("SE + g* targets"))

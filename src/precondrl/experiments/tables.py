@@ -11,7 +11,8 @@ import numpy as np
 
 from precondrl.experiments.registry import get_domain
 
-__all__ = ["METHOD_LABELS", "PAPER_PLACEMENT", "collect_rows", "format_table"]
+__all__ = ["CURVE_SOURCES", "METHOD_LABELS", "PAPER_PLACEMENT", "collect_rows", "collect_run_curves", "format_table", "method_label",
+           "paper_beside"]
 
 METHOD_LABELS = {
     "baseline": "{pi} (baseline)",
@@ -34,8 +35,12 @@ PAPER_PLACEMENT: dict[str, str | None] = {
 }
 
 
-def _label(env_id: str, method: str) -> str:
+def method_label(env_id: str, method: str) -> str:
+    """A method's row label in ``env_id``'s table (``"SE: PPO + RND"``)."""
     return METHOD_LABELS.get(method, method).format(pi=get_domain(env_id).policy_label)
+
+
+_label = method_label
 _ORDER = list(METHOD_LABELS)
 ROUTE_KEYS = ("dijkstra_match", "path_ratio", "spl")
 
@@ -44,14 +49,22 @@ def _eval_files(root: Path, env_id: str) -> list[Path]:
     return sorted(p for p in root.rglob("eval_*.json") if p.is_file())
 
 
-def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") -> list[dict[str, Any]]:
-    """One row per method: mean +- std of success over seeds, normalised return, env steps, seeds.
+def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *, reps: int | None = None,
+                 seed: int | None = None) -> list[dict[str, Any]]:
+    """One row per method: mean +- std and IQM [95 % CI] of success over seeds, return, env steps.
 
     ``method`` is the exact placement run (e.g. ``se_targets``); ``placement`` is the paper's
     placement it is a variant of (``baseline``, ``sv``, ``se``, ``sl``; None for a peer). Reads
     every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice counts
-    once (the newest file).
+    once (the last file in path order). ``seeds`` and ``success_runs`` list each seed's success;
+    ``iqm``, ``ci_low`` and ``ci_high`` are their interquartile mean and its stratified bootstrap
+    interval over runs (rliable, :mod:`precondrl.experiments.stats`; ``n_seeds`` runs, seeded by
+    ``seed``, ``reps`` replications: the same files give the same interval).
     """
+    from precondrl.experiments import stats
+
+    reps = stats.DEFAULT_REPS if reps is None else reps
+    seed = stats.DEFAULT_SEED if seed is None else seed
     get_domain(env_id)  # validates the id
     if not Path(results_dir).exists():
         return []
@@ -66,8 +79,10 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
     rows = []
     speed = speedups(collect_curves(env_id, results_dir))
     for method in sorted(per, key=lambda m: _ORDER.index(m) if m in _ORDER else 99):
-        res = list(per[method].values())
+        by_seed = dict(sorted(per[method].items()))
+        res = list(by_seed.values())
         succ = np.array([r["success_rate"] for r in res])
+        ci = stats.iqm_interval(succ, reps=reps, seed=seed)
         rows.append({
             "method": method,
             "placement": PAPER_PLACEMENT.get(method),
@@ -77,6 +92,8 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
             "norm_return": (float(np.mean([r["norm_return"] for r in res]))
                             if all(r["norm_return"] is not None for r in res) else None),
             "n_seeds": len(res),
+            "iqm": ci.point, "ci_low": ci.low, "ci_high": ci.high, "ci_level": ci.confidence,
+            "seeds": list(by_seed), "success_runs": succ.tolist(),
             "episodes_per_seed": int(np.mean([r["episodes"] for r in res])),
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
         })
@@ -89,26 +106,51 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results") ->
     return rows
 
 
-def collect_curves(env_id: str, results_dir: str | Path = "benchmarks/results") -> dict[str, dict[str, Any]]:
-    """Learning curves per method from each run's ``metrics.jsonl`` (``success_eval`` rows).
+#: learning-curve sources in ``metrics.jsonl``, best first: (metric, step key, what it measures)
+CURVE_SOURCES: tuple[tuple[str, str, str], ...] = (
+    ("success_eval", "global_step", "held-out evaluation success"),
+    ("success_recent", "global_step", "training success over the last 100 episodes"),
+    ("train_success", "env_steps", "training success per logging interval"),
+)
 
-    Returns ``{method: {"steps": [...], "mean": [...], "std": [...], "n_seeds": k}}`` on the eval
-    steps all seeds share; a baseline run's ``success_eval_sv`` rows give the SV curve.
+
+def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/results",
+                       sources: tuple[tuple[str, str, str], ...] = CURVE_SOURCES[:1],
+                       ) -> dict[str, dict[str, list[dict[int, float]]]]:
+    """Each run's learning curves: ``{method: {metric: [{step: value}, ...] (one per run)}}``.
+
+    Reads every ``metrics.jsonl`` beside a ``config.json`` of ``env_id`` under
+    ``results_dir/<env_id>`` once, taking each ``(metric, step_key, _)`` of ``sources`` the rows
+    hold (``success_eval`` at ``global_step`` by default); a baseline run's ``<metric>_sv`` rows
+    give an SV curve. Non-finite values (a training success before any episode ended) are left
+    out. Runs are in path order.
     """
     root = Path(results_dir) / env_id
-    per: dict[str, list[dict[int, float]]] = defaultdict(list)
+    per: dict[str, dict[str, list[dict[int, float]]]] = defaultdict(lambda: defaultdict(list))
     for cfg_path in sorted(root.rglob("config.json")) if root.exists() else []:
         cfg = json.loads(cfg_path.read_text())
         mpath = cfg_path.parent / "metrics.jsonl"
         if cfg.get("env_id") != env_id or not mpath.exists():
             continue
         rows = [json.loads(x) for x in mpath.read_text().splitlines() if x.strip()]
-        for key, method in (("success_eval", cfg["placement"]), ("success_eval_sv", "sv")):
-            curve = {int(r["global_step"]): float(r[key]) for r in rows if key in r}
-            if curve:
-                per[method].append(curve)
+        for metric, step_key, _ in sources:
+            for key, method in ((metric, cfg["placement"]), (f"{metric}_sv", "sv")):
+                curve = {int(r[step_key]): float(r[key]) for r in rows
+                         if step_key in r and isinstance(r.get(key), int | float) and np.isfinite(r[key])}
+                if curve:
+                    per[method][metric].append(curve)
+    return {m: dict(v) for m, v in per.items()}
+
+
+def collect_curves(env_id: str, results_dir: str | Path = "benchmarks/results") -> dict[str, dict[str, Any]]:
+    """Learning curves per method from each run's ``metrics.jsonl`` (``success_eval`` rows).
+
+    Returns ``{method: {"steps": [...], "mean": [...], "std": [...], "n_seeds": k}}`` on the eval
+    steps all seeds share; a baseline run's ``success_eval_sv`` rows give the SV curve.
+    """
     out: dict[str, dict[str, Any]] = {}
-    for method, curves in per.items():
+    for method, by_metric in collect_run_curves(env_id, results_dir).items():
+        curves = by_metric["success_eval"]
         steps = sorted(set.intersection(*(set(c) for c in curves)))
         vals = np.array([[c[s] for s in steps] for c in curves])
         out[method] = {"steps": steps, "mean": vals.mean(0).tolist(), "std": vals.std(0).tolist(),
@@ -188,12 +230,33 @@ def _pct(mean: Any, std: Any) -> str:
     return f"{100 * mean:.1f}" + ("" if std is None or std != std else f" +- {100 * std:.1f}")
 
 
+def paper_beside(env_id: str, methods: list[str]) -> dict[str, str]:
+    """``{our method: the paper's row printed beside it}``.
+
+    The paper's numbers go beside its own method's row or, when that has no result, beside the
+    first variant of the same placement (e.g. SE's beside "SE + g* targets").
+    """
+    paper = get_domain(env_id).paper
+    beside = {m: m for m in methods if m in paper}
+    for m in methods:
+        fam = PAPER_PLACEMENT.get(m)
+        if fam in paper and fam not in beside.values():  # taken when the plain method has a row
+            beside[m] = fam
+    return beside
+
+
+def _iqm_cell(r: dict[str, Any]) -> str:
+    if r.get("iqm") is None:
+        return "-"
+    return f"{100 * r['iqm']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
+
+
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
-    """Our rows beside the paper's, as a plain-text table."""
+    """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds)."""
     paper = get_domain(env_id).paper
     extra = any("speedup" in r for r in rows)
     route = any("spl" in r for r in rows)
-    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'Norm.ret':>8} {'seeds':>5}"
+    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
     if extra:
         head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
     if route:
@@ -208,17 +271,11 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         return (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
                 f"{_num(p['norm_return'], '.2f'):>9}")
 
-    # The paper's numbers go beside its own method's row or, when that has no result, beside the
-    # first variant of the same placement (e.g. SE's beside "SE + g* targets").
-    methods = [r["method"] for r in rows]
-    beside = {m: m for m in methods if m in paper}
-    for m in methods:
-        fam = PAPER_PLACEMENT.get(m)
-        if fam in paper and fam not in beside.values():  # taken when the plain method has a row
-            beside[m] = fam
+    beside = paper_beside(env_id, [r["method"] for r in rows])
     for r in rows:
         line = (f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} "
-                f"{_pct(r['success_mean'], r['success_std']):>13} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}")
+                f"{_pct(r['success_mean'], r['success_std']):>13} {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8}"
+                f" {r['n_seeds']:>5}")
         if extra:
             to80 = r.get("steps_to_80pct")
             line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
@@ -231,5 +288,8 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     for m in paper:
         if m not in beside.values():
             pad = (33 if extra else 0) + (28 if route else 0)
-            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * pad + paper_cols(m))
+            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * (pad + 21) + paper_cols(m))
+    if rows:
+        lines.append("IQM [95% CI]: interquartile mean of the seeds' success with a stratified bootstrap interval over "
+                     "seeds (rliable); with under 4 seeds the IQM trims nothing and equals the mean.")
     return "\n".join(lines)
