@@ -18,16 +18,19 @@ from precondrl.core.errors import (
     CycleError,
     EmptyMaskError,
     InvalidActionError,
+    ObservationError,
     PrecondError,
     RuleSyntaxError,
     UnknownEnvError,
     UnknownNameError,
 )
+from precondrl.core.noisy import NoisyBN
 from precondrl.core.rules import parse_rule
 from precondrl.core.trace import JsonlTracer, MemoryTracer, TraceEvent
 from precondrl.experiments.check_bn import check_bn
 from precondrl.placements.gate import Decision, Gate
-from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier, verifier_masks
+from precondrl.placements.vector import MaskedVectorEnv
+from precondrl.placements.wrappers import Enforcer, Observer, PreconditionFeatures, Verifier, policy_fallback, verifier_masks
 
 __version__ = "0.1.0"
 
@@ -44,7 +47,10 @@ __all__ = [
     "Gate",
     "InvalidActionError",
     "JsonlTracer",
+    "MaskedVectorEnv",
     "MemoryTracer",
+    "NoisyBN",
+    "ObservationError",
     "Observer",
     "PrecondError",
     "PreconditionBN",
@@ -59,6 +65,7 @@ __all__ = [
     "UnknownEnvError",
     "UnknownNameError",
     "Verifier",
+    "policy_fallback",
     "verifier_masks",
     "__version__",
     "audit_path",

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 import operator
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,8 +35,18 @@ from typing import Any, Literal
 
 import numpy as np
 
-from precondrl.core.errors import BNValidationError, CycleError, UnknownNameError, check_discrete_action
-from precondrl.core.rules import Rule, parse_rule
+from precondrl.core.errors import (
+    BNValidationError,
+    CycleError,
+    ObservationError,
+    ObservationLayoutError,
+    PrecondError,
+    RuleSyntaxError,
+    UnknownNameError,
+    check_discrete_action,
+    describe,
+)
+from precondrl.core.rules import RESERVED_NAMES, Rule, parse_rule
 
 __all__ = [
     "BatchEvaluation",
@@ -241,6 +252,47 @@ def _no_parents(parts: Any) -> tuple[()]:
     return ()
 
 
+MAX_ACTIONS = 1 << 20
+"""Largest ``n_actions`` a BN accepts (it allocates masks and names over every action id)."""
+
+
+def _bad_state(vals: Sequence[Any]) -> int | None:
+    """Index of the first state value that holds a NaN or an infinity or is complex, else None."""
+    for i, v in enumerate(vals):
+        if isinstance(v, np.ndarray | np.generic):
+            kind = v.dtype.kind
+            if kind == "c" or kind == "f" and not np.isfinite(v).all():
+                return i
+        elif isinstance(v, float) and not math.isfinite(v) or isinstance(v, complex):
+            return i
+    return None
+
+
+def _is_int(v: Any) -> bool:
+    """A Python or numpy integer, not a bool (``True`` is an int to Python, never an action id here)."""
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def _node_tuple(nodes: Any, cls: type, what: str) -> tuple[Any, ...]:
+    """``nodes`` as a tuple, each a ``cls``; raise naming the first that is not."""
+    if isinstance(nodes, str | bytes | cls) or not isinstance(nodes, Iterable):
+        raise BNValidationError(f"{what} must be a list of {cls.__name__} nodes, got {describe(nodes)}; "
+                                f"write {what}=[{cls.__name__}(...), ...]")
+    out = tuple(nodes)
+    for i, node in enumerate(out):
+        if not isinstance(node, cls):
+            raise BNValidationError(f"{what}[{i}] must be a {cls.__name__}, got {type(node).__name__} {describe(node)}")
+    return out
+
+
+def _parse(rule: Any, owner: str, field: str = "rule") -> Rule:
+    """parse_rule, with the node that owns the rule named in the error."""
+    try:
+        return parse_rule(rule)
+    except RuleSyntaxError as e:
+        raise RuleSyntaxError(f"{owner}: {e}" if field == "rule" else f"{owner}, {field}: {e}") from None
+
+
 def _suggest(name: str, known: Iterable[str]) -> str:
     close = difflib.get_close_matches(name, list(known), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -281,23 +333,35 @@ class PreconditionBN:
         name: str = "bn",
         memo_key: Callable[[Any], Any] | None = None,
     ) -> None:
+        if not isinstance(name, str):
+            raise BNValidationError(f"the BN's name must be a string, got {describe(name)}")
         self.name = name
         if memo_key is not None and not callable(memo_key):
-            raise BNValidationError(f"memo_key must be a function of the observation, got {memo_key!r}")
+            raise BNValidationError(f"memo_key must be a function of the observation, got {describe(memo_key)}")
         self._memo_key = memo_key
         # memo_key(obs) -> evaluation and next latches, one table per latch state (tracker.key; None: no tracker)
         self._key_cache: dict[bytes | None, dict[Any, tuple[Evaluation, np.ndarray | None, bytes | None]]] = {}
         self._key_cache_size = 0
-        if not isinstance(n_actions, int | np.integer) or n_actions < 1:
-            raise BNValidationError(f"n_actions must be a positive int, got {n_actions!r}")
+        if not _is_int(n_actions) or n_actions < 1:
+            raise BNValidationError(
+                f"n_actions must be a positive int (the size of the env's Discrete action space), got {describe(n_actions)}")
+        if n_actions > MAX_ACTIONS:
+            raise BNValidationError(f"n_actions={n_actions} is too large: the BN keeps a mask over every action id, "
+                                    f"so it supports at most {MAX_ACTIONS} ids")
         self.n_actions = int(n_actions)
-        self.states = tuple(states)
-        self.predicates = tuple(predicates)
-        self.subgoals = tuple(subgoals)
-        self.structural = tuple(structural)
-        self.action_names = tuple(action_names) if action_names is not None else tuple(
-            f"a{i}" for i in range(self.n_actions)
-        )
+        self.states = _node_tuple(states, State, "states")
+        self.predicates = _node_tuple(predicates, Predicate, "predicates")
+        self.subgoals = _node_tuple(subgoals, Subgoal, "subgoals")
+        self.structural = _node_tuple(structural, StructuralAction, "structural")
+        if action_names is None:
+            self.action_names: tuple[str, ...] = tuple(f"a{i}" for i in range(self.n_actions))
+        else:
+            if isinstance(action_names, str | bytes) or not isinstance(action_names, Iterable):
+                raise BNValidationError(f"action_names must be a list of {self.n_actions} strings, got {describe(action_names)}")
+            self.action_names = tuple(action_names)
+            for i, a in enumerate(self.action_names):
+                if not isinstance(a, str):
+                    raise BNValidationError(f"action_names[{i}] must be a string, got {describe(a)}")
         self._check_names()
         self._check_actions(navigation, noop_action)
         self.state_names = tuple(s.name for s in self.states)
@@ -314,10 +378,12 @@ class PreconditionBN:
         self._pred_key = tuple(operator.itemgetter(*idx) if idx else _no_parents for idx in self._pred_parent_idx)
         self._pred_memo: tuple[dict[Any, bool], ...] = tuple({} for _ in self.predicates)
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
-        self.subgoal_rules = tuple(parse_rule(g.rule) for g in self.subgoals)
-        self.rules = tuple(parse_rule(sa.rule) for sa in self.structural)
-        self.fire_rules = tuple(None if sa.fire_when is None else parse_rule(sa.fire_when) for sa in self.structural)
-        self.effect_rules = tuple(None if sa.effect is None else parse_rule(sa.effect) for sa in self.structural)
+        self.subgoal_rules = tuple(_parse(g.rule, f"subgoal {g.name!r}") for g in self.subgoals)
+        self.rules = tuple(_parse(sa.rule, f"structural action {sa.name!r}") for sa in self.structural)
+        self.fire_rules = tuple(None if sa.fire_when is None else _parse(sa.fire_when, f"structural action {sa.name!r}", "fire_when")
+                                for sa in self.structural)
+        self.effect_rules = tuple(None if sa.effect is None else _parse(sa.effect, f"structural action {sa.name!r}", "effect")
+                                  for sa in self.structural)
         self._check_rule_names()
         self._subgoal_order = self._topological_subgoals()
         self._compiled_subgoals = tuple(r.compile(self._bit_index) for r in self.subgoal_rules)
@@ -346,35 +412,53 @@ class PreconditionBN:
             ("structural action", self.structural),
         ):
             for node in nodes:
-                if not isinstance(node.name, str) or not node.name.isidentifier():
+                if (not isinstance(node.name, str) or not node.name.isascii() or not node.name.isidentifier()
+                        or node.name.lower() in RESERVED_NAMES):
                     raise BNValidationError(
-                        f"{kind} name {node.name!r} must be an identifier (letters, digits, '_') so rules can name it"
+                        f"{kind} name {describe(node.name)} must be an identifier (ASCII letters, digits, '_'; not "
+                        "and/or/not/true/false) so rules can name it"
                     )
+                if not isinstance(node.doc, str):
+                    raise BNValidationError(f"{kind} {node.name!r}: doc must be a string, got {describe(node.doc)}")
                 if node.name in seen:
                     raise BNValidationError(
                         f"name {node.name!r} is declared twice (as {seen[node.name]} and as {kind}); names must be unique"
                     )
                 seen[node.name] = kind
         for st in self.states:
-            if st.source not in ("obs", "env"):
-                raise BNValidationError(f"state {st.name!r}: source must be 'obs' or 'env', got {st.source!r}")
+            if not isinstance(st.source, str) or st.source not in ("obs", "env"):
+                raise BNValidationError(f"state {st.name!r}: source must be 'obs' or 'env', got {describe(st.source)}")
             if not callable(st.fn):
-                raise BNValidationError(f"state {st.name!r}: fn must be callable")
+                raise BNValidationError(f"state {st.name!r}: fn must be callable (obs -> value), got {describe(st.fn)}")
         state_names = {s.name for s in self.states}
         for pr in self.predicates:
             if not callable(pr.fn):
-                raise BNValidationError(f"predicate {pr.name!r}: fn must be callable")
+                raise BNValidationError(
+                    f"predicate {pr.name!r}: fn must be callable (parent values -> bool), got {describe(pr.fn)}")
             if isinstance(pr.parents, str):
                 raise BNValidationError(
                     f"predicate {pr.name!r}: parents must be a tuple of state names, got the string {pr.parents!r}; "
                     f"write ({pr.parents!r},)"
                 )
+            if not isinstance(pr.parents, tuple | list):
+                raise BNValidationError(
+                    f"predicate {pr.name!r}: parents must be a tuple of state names, got {describe(pr.parents)}")
             for p in pr.parents:
+                if not isinstance(p, str):
+                    raise BNValidationError(
+                        f"predicate {pr.name!r}: parent {describe(p)} must be a state name (a string)")
                 if p not in state_names:
                     raise UnknownNameError(
                         f"predicate {pr.name!r} has parent {p!r}, which is not a state{_suggest(p, state_names)}; "
                         "declare it as a State or fix the name"
                     )
+        for g in self.subgoals:
+            if not isinstance(g.latch, bool | np.bool_):
+                raise BNValidationError(f"subgoal {g.name!r}: latch must be True or False, got {describe(g.latch)}")
+        for sa in self.structural:
+            if sa.serves is not None and not isinstance(sa.serves, str):
+                raise BNValidationError(
+                    f"structural action {sa.name!r}: serves must be a subgoal name or None, got {describe(sa.serves)}")
         if not self.structural:
             raise BNValidationError("the BN declares no structural action; a BN without one gates nothing")
 
@@ -386,7 +470,10 @@ class PreconditionBN:
         for sa in self.structural:
             if sa.rule is None:
                 raise BNValidationError(f"structural action {sa.name!r} has no rule; give it one, e.g. 'true'")
-            if not isinstance(sa.action, int | np.integer) or not 0 <= sa.action < n:
+            if not _is_int(sa.action):
+                raise BNValidationError(
+                    f"structural action {sa.name!r}: action id {describe(sa.action)} must be an int in 0..{n - 1}")
+            if not 0 <= sa.action < n:
                 raise BNValidationError(
                     f"structural action {sa.name!r}: action id {sa.action!r} is out of range for n_actions={n}"
                 )
@@ -394,7 +481,13 @@ class PreconditionBN:
         if navigation is None:
             nav = tuple(i for i in range(n) if i not in struct_ids)
         else:
-            nav = tuple(int(a) for a in navigation)
+            if isinstance(navigation, str | bytes) or not isinstance(navigation, Iterable):
+                raise BNValidationError(f"navigation must be a list of action ids, got {describe(navigation)}")
+            raw = tuple(navigation)
+            for a in raw:
+                if not _is_int(a):
+                    raise BNValidationError(f"navigation action {describe(a)} must be an int in 0..{n - 1}")
+            nav = tuple(int(a) for a in raw)
             for a in nav:
                 if not 0 <= a < n:
                     raise BNValidationError(f"navigation action {a} is out of range for n_actions={n}")
@@ -412,6 +505,8 @@ class PreconditionBN:
                 "empty; declare at least one navigation action"
             )
         if noop_action is not None:
+            if not _is_int(noop_action):
+                raise BNValidationError(f"noop_action {describe(noop_action)} must be an int in 0..{n - 1} or None")
             if not 0 <= noop_action < n:
                 raise BNValidationError(f"noop_action {noop_action} is out of range for n_actions={n}")
             if noop_action in struct_ids:
@@ -451,24 +546,27 @@ class PreconditionBN:
         deps = [sorted(idx[n] for n in r.names() if n in idx) for r in self.subgoal_rules]
         order: list[int] = []
         state = [0] * len(deps)  # 0 new, 1 on stack, 2 done
-
-        def visit(i: int, path: list[int]) -> None:
-            if state[i] == 2:
-                return
-            if state[i] == 1:
-                cyc = path[path.index(i):] + [i]
-                raise CycleError(
-                    "subgoals form a cycle: " + " -> ".join(self.subgoal_names[j] for j in cyc)
-                    + "; a subgoal may depend only on predicates and subgoals that do not depend on it"
-                )
-            state[i] = 1
-            for d in deps[i]:
-                visit(d, path + [i])
-            state[i] = 2
-            order.append(i)
-
-        for i in range(len(deps)):
-            visit(i, [])
+        for root in range(len(deps)):  # depth-first, with an explicit stack (no recursion limit on long chains)
+            if state[root]:
+                continue
+            path, todo = [root], [iter(deps[root])]
+            state[root] = 1
+            while path:
+                d = next(todo[-1], None)
+                if d is None:
+                    state[path[-1]] = 2
+                    order.append(path.pop())
+                    todo.pop()
+                elif state[d] == 1:
+                    cyc = path[path.index(d):] + [d]
+                    raise CycleError(
+                        "subgoals form a cycle: " + " -> ".join(self.subgoal_names[j] for j in cyc)
+                        + "; a subgoal may depend only on predicates and subgoals that do not depend on it"
+                    )
+                elif state[d] == 0:
+                    state[d] = 1
+                    path.append(d)
+                    todo.append(iter(deps[d]))
         return tuple(order)
 
     def __deepcopy__(self, memo: dict[int, Any]) -> PreconditionBN:
@@ -501,6 +599,10 @@ class PreconditionBN:
     def new_tracker(self, n_envs: int | None = None) -> SubgoalTracker:
         return SubgoalTracker(len(self.subgoals), n_envs)
 
+    def reseed(self, seed: int | None) -> None:
+        """Hook for stochastic BNs (:class:`~precondrl.core.noisy.NoisyBN`); placement wrappers call it at
+        ``reset(seed=...)``. A deterministic BN has nothing to seed."""
+
     def rule_text(self, i: int) -> str:
         return str(self.rules[i])
 
@@ -529,6 +631,58 @@ class PreconditionBN:
             else:
                 out.append(st.fn(obs))
         return out
+
+    # error paths (never run on a valid observation)
+    def _shapes(self, vals: Sequence[Any]) -> str:
+        return ", ".join(f"{n}={np.shape(v) if isinstance(v, np.ndarray | np.generic) else type(v).__name__}"
+                         for n, v in zip(self.state_names, vals, strict=False))
+
+    def _state_error(self, obs: Any, env: Any, cause: Exception) -> ObservationLayoutError:
+        """Name the state that could not read ``obs`` (states are cheap and pure: read them again one by one)."""
+        name, source = "?", "obs"
+        for st in self.states:
+            try:
+                st.fn(env.unwrapped if st.source == "env" else obs)
+            except Exception as e:
+                name, source, cause = st.name, st.source, e
+                break
+        if source == "env":
+            return ObservationLayoutError(
+                f"BN {self.name!r}: state {name!r} (source='env') could not read the env {describe(env)} "
+                f"({type(cause).__name__}: {cause}); pass the env the state was written for as env=")
+        return ObservationLayoutError(
+            f"BN {self.name!r}: state {name!r} could not read the observation {describe(obs)} "
+            f"({type(cause).__name__}: {cause}); pass observations with the layout the BN's states read")
+
+    def _predicate_error(self, vals: Sequence[Any], cause: Exception, *, batch: bool) -> ObservationLayoutError:
+        """Name the predicate that failed on these state values (predicates are pure: run them again)."""
+        name, parents = "?", tuple(self.state_names)
+        for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True):
+            try:
+                v = pr.fn(*[vals[i] for i in idx])
+                if batch:
+                    np.asarray(v, dtype=bool)
+                else:
+                    bool(v)
+            except Exception as e:
+                name, parents, cause = pr.name, pr.parents, e
+                break
+        got = ", ".join(f"{p}={describe(vals[self._state_index[p]], 60)}" for p in parents)
+        fix = ("stack N observations along the first axis" if batch
+               else "pass one observation (evaluate_batch takes a stack of them)")
+        return ObservationLayoutError(
+            f"BN {self.name!r}: predicate {name!r} failed on its state values {got} "
+            f"({type(cause).__name__}: {cause}); {fix} with the layout the BN's states read")
+
+    def _bad_state_error(self, i: int, value: Any, obs: Any) -> ObservationError:
+        if np.iscomplexobj(value):
+            return ObservationLayoutError(
+                f"BN {self.name!r}: state {self.state_names[i]!r} is {describe(value, 60)}, a complex number, read from "
+                f"the observation {describe(obs)}; states must be real: pass a real-valued observation")
+        return ObservationError(
+            f"BN {self.name!r}: state {self.state_names[i]!r} is {describe(value, 60)}, not finite, read from the "
+            f"observation {describe(obs)}; the BN's predicates are not defined on NaN or infinite states: "
+            "check the env's observation (or clip it) before the BN evaluates it")
 
     def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> tuple[
             Evaluation, np.ndarray | None, bytes | None]:
@@ -583,8 +737,16 @@ class PreconditionBN:
             table = self._key_cache.get(latch_key)
             if table is None:
                 table = self._key_cache[latch_key] = {}
-            mk = self._memo_key(obs)
-            hit = table.get(mk)
+            try:  # free in Python >= 3.11 unless it raises: the hit path does no other check
+                mk = self._memo_key(obs)
+                hit = table.get(mk)
+            except PrecondError:
+                raise
+            except Exception as e:  # an observation memo_key cannot read (wrong type, shape, dtype)
+                raise ObservationLayoutError(
+                    f"BN {self.name!r}: memo_key could not read the observation {describe(obs)} "
+                    f"({type(e).__name__}: {e}); pass one observation with the layout the BN's states read"
+                ) from e
             if hit is None:
                 hit = self._evaluate_states(obs, env, tracker)
                 if self._key_cache_size < 65536:
@@ -602,7 +764,12 @@ class PreconditionBN:
     def _evaluate_states(self, obs: Any, env: Any, tracker: SubgoalTracker | None) -> tuple[
             Evaluation, np.ndarray | None, bytes | None]:
         """Read the states and return the (memoised) evaluation with the tracker's next latches."""
-        vals = [f(obs) for f in self._state_fns] if not self._has_env_states else self._state_values(obs, env)
+        try:  # free unless it raises
+            vals = [f(obs) for f in self._state_fns] if not self._has_env_states else self._state_values(obs, env)
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._state_error(obs, env, e) from e
         try:
             try:  # the hot path: numpy states (arrays and scalars) keyed by their bytes
                 parts = [v.tobytes() for v in vals]
@@ -614,7 +781,10 @@ class PreconditionBN:
             hit = self._full_cache.get(full_key)
         except TypeError:  # unhashable state values: evaluate without memoisation
             key, hit = None, None
-        if hit is None:
+        if hit is None:  # a new state: check its values once (a NaN state is never memoised, so it always gets here)
+            bad = _bad_state(vals)
+            if bad is not None:
+                raise self._bad_state_error(bad, vals[bad], obs)
             hit = self._evaluate_uncached(vals, tracker, None if key is None else parts)
             if key is not None and len(self._full_cache) < 65536:
                 self._full_cache[key] = hit
@@ -622,23 +792,28 @@ class PreconditionBN:
 
     def _predicate_bits(self, vals: list[Any], parts: list[Any] | None) -> tuple[bool, ...]:
         """phi(s) from the state values; memoised per predicate on its parents' ``parts`` (hashable) if given."""
-        if parts is None:
-            return tuple(bool(pr.fn(*[vals[i] for i in idx]))
-                         for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True))
-        state_key = tuple(parts[:len(self.states)])  # parts may end with the tracker's key
-        hit = self._pbits_cache.get(state_key)
-        if hit is not None:
-            return hit
-        out = []
-        for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, self._pred_memo,
-                                          strict=True):
-            k = get_key(parts)
-            b = memo.get(k)
-            if b is None:
-                b = bool(pr.fn(*[vals[i] for i in idx]))
-                if len(memo) < 65536:
-                    memo[k] = b
-            out.append(b)
+        try:  # free unless a predicate raises (state values of the wrong shape or dtype)
+            if parts is None:
+                return tuple(bool(pr.fn(*[vals[i] for i in idx]))
+                             for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True))
+            state_key = tuple(parts[:len(self.states)])  # parts may end with the tracker's key
+            hit = self._pbits_cache.get(state_key)
+            if hit is not None:
+                return hit
+            out = []
+            for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, self._pred_memo,
+                                              strict=True):
+                k = get_key(parts)
+                b = memo.get(k)
+                if b is None:
+                    b = bool(pr.fn(*[vals[i] for i in idx]))
+                    if len(memo) < 65536:
+                        memo[k] = b
+                out.append(b)
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._predicate_error(vals, e, batch=False) from e
         pbits = tuple(out)
         if len(self._pbits_cache) < 65536:
             self._pbits_cache[state_key] = pbits
@@ -660,18 +835,43 @@ class PreconditionBN:
         """
         if any(st.source == "env" for st in self.states):
             raise BNValidationError("evaluate_batch cannot read env states (source='env'); evaluate one env at a time")
-        vals = [st.fn(obs) for st in self.states]
-        cols = [
-            np.asarray(pr.fn(*[vals[i] for i in idx]), dtype=bool)
-            for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
-        ]
+        try:
+            vals = [st.fn(obs) for st in self.states]
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._state_error(obs, None, e) from e
+        bad = _bad_state(vals)
+        if bad is not None:
+            raise self._bad_state_error(bad, vals[bad], obs)
+        try:
+            cols = [
+                np.asarray(pr.fn(*[vals[i] for i in idx]), dtype=bool)
+                for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True)
+            ]
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._predicate_error(vals, e, batch=True) from e
         if n is None:
             n = int(np.shape(cols[0])[0]) if cols and np.ndim(cols[0]) else 1
+        elif not _is_int(n) or n < 0:
+            raise ObservationLayoutError(f"evaluate_batch: n must be the batch size (an int >= 0), got {describe(n)}")
         k, m = len(self.predicates), len(self.subgoals)
         bits = np.zeros((n, k + m), dtype=bool)
         for j, c in enumerate(cols):
-            bits[:, j] = np.broadcast_to(c.reshape(-1) if c.ndim else c, (n,))
+            try:
+                bits[:, j] = np.broadcast_to(c.reshape(-1) if c.ndim else c, (n,))
+            except ValueError:
+                raise ObservationLayoutError(
+                    f"evaluate_batch: predicate {self.predicate_names[j]!r} gave shape {c.shape} for a batch of {n} "
+                    f"observations (states: {self._shapes(vals)}); stack N observations along the first axis "
+                    "and write states with obs[..., i] indexing") from None
         latched = tracker.latched if tracker is not None else None
+        if latched is not None and np.shape(latched) != (n, m):
+            raise ObservationLayoutError(
+                f"evaluate_batch: the tracker holds latches of shape {np.shape(latched)} but the batch has {n} "
+                f"observations and the BN {m} subgoals; use bn.new_tracker({n})")
         for j in self._subgoal_order:
             v = self.subgoal_rules[j].evaluate_batch(bits, self._bit_index)
             if latched is not None and self._latch[j]:

@@ -29,7 +29,7 @@ import numpy as np
 
 from precondrl.core.errors import RuleSyntaxError
 
-__all__ = ["And", "Const", "Not", "Or", "Rule", "Var", "parse_rule"]
+__all__ = ["MAX_DEPTH", "RESERVED_NAMES", "And", "Const", "Not", "Or", "Rule", "Var", "parse_rule"]
 
 Bits = Sequence[bool]
 
@@ -204,26 +204,31 @@ class Or(_NAry):
         return 1
 
 
+MAX_DEPTH = 64
+"""Deepest nesting of ``~`` and parentheses a rule may have (evaluation recurses once per level)."""
+
 _TOKEN = re.compile(r"\s*(?:(?P<op>[()&|~!])|(?P<name>[A-Za-z_][A-Za-z0-9_.]*)|(?P<bad>\S))")
 _WORD_OPS = {"and": "&", "or": "|", "not": "~"}
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*")
+RESERVED_NAMES = frozenset(("and", "or", "not", "true", "false"))  # any case: the tokeniser reads them as keywords
+
+
+def _quote(text: str) -> str:
+    """The rule's text for a message: quoted, cut in the middle when it is long."""
+    return repr(text) if len(text) <= 200 else f"{text[:80]!r}...{text[-40:]!r} ({len(text)} characters)"
 
 
 def _tokenise(text: str) -> list[tuple[str, int]]:
     tokens: list[tuple[str, int]] = []
-    pos = 0
-    while pos < len(text):
-        m = _TOKEN.match(text, pos)
-        if m is None:  # only trailing whitespace is left
-            break
-        if m.group("bad") is not None:
+    for m in _TOKEN.finditer(text):  # contiguous: every character but trailing whitespace starts a match
+        kind = m.lastgroup or "bad"  # one named group always matched
+        if kind == "bad":
             raise RuleSyntaxError(
-                f"rule {text!r}: unexpected character {m.group('bad')!r} at column {m.start('bad')}; "
+                f"rule {_quote(text)}: unexpected character {m.group('bad')!r} at column {m.start('bad')}; "
                 "use names, '&', '|', '~' and parentheses"
             )
-        tok = m.group("op") or m.group("name")
-        if tok is not None:
-            tokens.append((_WORD_OPS.get(tok.lower(), tok), m.start()))
-        pos = m.end()
+        tok = m.group(kind)
+        tokens.append((_WORD_OPS.get(tok.lower(), tok) if kind == "name" else tok, m.start(kind)))
     return tokens
 
 
@@ -232,17 +237,19 @@ class _Parser:
         self.text = text
         self.tokens = _tokenise(text)
         self.i = 0
+        self.depth = 0
 
     def _peek(self) -> str | None:
         return self.tokens[self.i][0] if self.i < len(self.tokens) else None
 
     def _fail(self, what: str) -> RuleSyntaxError:
         where = self.tokens[self.i][1] if self.i < len(self.tokens) else len(self.text)
-        return RuleSyntaxError(f"rule {self.text!r}: {what} at column {where}")
+        return RuleSyntaxError(f"rule {_quote(self.text)}: {what} at column {where}")
 
     def parse(self) -> Rule:
         if not self.tokens:
-            raise RuleSyntaxError(f"rule {self.text!r} is empty; write e.g. 'a & ~b' (or 'true')")
+            raise RuleSyntaxError(f"rule {self.text!r} is empty (nothing to parse at column 0); "
+                                  "write e.g. 'a & ~b' (or 'true')")
         node = self._expr()
         if self.i != len(self.tokens):
             raise self._fail(f"unexpected {self._peek()!r}")
@@ -266,15 +273,19 @@ class _Parser:
         tok = self._peek()
         if tok is None:
             raise self._fail("expression ends early")
-        if tok in ("~", "!"):
+        if tok in ("~", "!", "("):
+            if self.depth >= MAX_DEPTH:  # recursion below is bounded; so is every later walk of the tree
+                raise self._fail(f"nesting deeper than {MAX_DEPTH} levels of '~' and '('; simplify the rule")
+            self.depth += 1
             self.i += 1
-            return Not(self._factor())
-        if tok == "(":
-            self.i += 1
-            node = self._expr()
-            if self._peek() != ")":
-                raise self._fail("missing ')'")
-            self.i += 1
+            if tok == "(":
+                node = self._expr()
+                if self._peek() != ")":
+                    raise self._fail("missing ')'")
+                self.i += 1
+            else:
+                node = Not(self._factor())
+            self.depth -= 1
             return node
         if tok in (")", "&", "|"):
             raise self._fail(f"expected a name, '~' or '(' but found {tok!r}")
@@ -291,7 +302,54 @@ def parse_rule(text: str | Rule) -> Rule:
         RuleSyntaxError: the text is not a well-formed expression (the message gives the column).
     """
     if isinstance(text, Rule):
+        _check_tree(text)
         return text
     if not isinstance(text, str):
-        raise RuleSyntaxError(f"a rule must be a string such as 'a & ~b', got {type(text).__name__}")
+        raise RuleSyntaxError(
+            f"a rule must be a string such as 'a & ~b' (or a Rule), got {type(text).__name__} {_short(text)}")
     return _Parser(text).parse()
+
+
+def _short(value: object) -> str:
+    try:
+        text = repr(value)
+    except Exception:
+        return f"<{type(value).__name__} object>"
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _check_tree(rule: Rule) -> None:
+    """Validate a hand-built rule tree (no recursion): known node types, well-typed fields, bounded depth.
+
+    The depth counted is that of the tree's printed form (its ``~`` and parentheses), so a tree passes
+    exactly when ``parse_rule(str(tree))`` does.
+
+    Raises:
+        RuleSyntaxError: naming the bad node.
+    """
+    stack: list[tuple[Rule, int]] = [(rule, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise RuleSyntaxError(f"rule tree nests deeper than {MAX_DEPTH} levels of '~' and '(' when printed; "
+                                  "simplify it")
+        if isinstance(node, Const):
+            if not isinstance(node.value, bool | np.bool_):
+                raise RuleSyntaxError(f"Const({_short(node.value)}): the value must be True or False")
+        elif isinstance(node, Var):
+            if not isinstance(node.name, str) or _NAME.fullmatch(node.name) is None or node.name.lower() in RESERVED_NAMES:
+                raise RuleSyntaxError(f"Var({_short(node.name)}): the name must be a predicate or subgoal name")
+        elif isinstance(node, Not):
+            if not isinstance(node.child, Rule):
+                raise RuleSyntaxError(f"Not({_short(node.child)}): the child must be a Rule")
+            stack.append((node.child, depth + 1 + (node.child._prec() < 3)))  # ~x or ~(x | y)
+        elif isinstance(node, And | Or):
+            kids = node.children
+            if not isinstance(kids, tuple) or not kids or not all(isinstance(c, Rule) for c in kids):
+                raise RuleSyntaxError(
+                    f"{type(node).__name__}({_short(kids)}): children must be a non-empty tuple of Rules")
+            stack.extend((c, depth + (c._prec() <= node._prec())) for c in kids)  # parenthesised when printed
+        else:
+            raise RuleSyntaxError(
+                f"{type(node).__name__} is not a rule node precondrl can evaluate; build rules from "
+                "Const, Var, Not, And and Or, or pass the rule as a string")

@@ -143,6 +143,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         self._step, self._episode = 0, -1
         self._firing = False
         self._reset_seed: int | None = None
+        self.env_index: int | None = None  # this env's index in a vector env (MaskedVectorEnv sets it), for traces
         self._full_dim = int(space.shape[0])
         self.episode_counts = EpisodeCounts()
 
@@ -153,21 +154,34 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         return self._ev
 
     def _check(self, action: Any, dim: int) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float32)
+        """``action`` as a float32 array of shape ``(dim,)``; raise InvalidActionError naming a bad one."""
+        hint = " (the motion only: the BN sets the structural slot)" if dim < self._full_dim else ""
+        try:  # anything numpy reads as real numbers (lists, float and int arrays, tensors); not bools or strings
+            raw = np.asarray(action)
+            a = np.asarray(raw, dtype=np.float32) if raw.dtype.kind in "fiu" else None
+        except Exception:  # ragged lists, objects numpy cannot read
+            a = None
+        if a is None:
+            raise InvalidActionError(f"{type(self).__name__}: action {action!r:.100} is not an array of real numbers; "
+                                     f"pass floats of shape ({dim},){hint}")
         if a.shape != (dim,):
-            hint = " (the motion only: the BN sets the structural slot)" if dim < self._full_dim else ""
-            raise InvalidActionError(f"{type(self).__name__}: action has shape {a.shape}, expected ({dim},){hint}")
+            raise InvalidActionError(f"{type(self).__name__}: action {action!r:.100} has shape {a.shape}, "
+                                     f"expected ({dim},){hint}")
+        if not np.isfinite(a).all():
+            raise InvalidActionError(f"{type(self).__name__}: action {a.tolist()} is not finite (NaN or infinity, "
+                                     f"in float32); pass finite floats of shape ({dim},){hint}")
         return a
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         """The executed full action and the event kind at a firing's start. Observer: action unchanged."""
-        a = self._check(action, self._full_dim)
+        a = self._check(action, self._full_dim).copy()  # info["precond"]["executed_action"] never aliases the caller's array
         starts = self.slot.fires(float(a[self.slot.index])) and not self._firing
         return a, ("fired" if allowed else "illegal") if starts else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self._reset_seed = seed
+        self.bn.reseed(seed)
         self._tracker.reset()
         self.gate.reset()
         self._firing = False
@@ -206,6 +220,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
             legal=None if kind == "blocked" else allowed, rules={self.slot.structural: self.gate.rule_text},
             values=ev.values(), active_subgoal=ev.active_subgoal_name,
             blocked=(self.slot.structural,) if kind == "blocked" else (), reset_seed=self._reset_seed,
+            env_index=self.env_index,
         )
         if self.tracer is not None:
             self.tracer.record(event)

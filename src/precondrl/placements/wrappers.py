@@ -60,6 +60,10 @@ class _Node:
         self.latch_key = latch_key
 
 
+_ID_TYPES = frozenset({int, np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64})
+"""Action types whose memoised decision is looked up directly (hashing equal to an id means being that id)."""
+
+
 def _no_memo_key(obs: Any) -> None:
     """Stands in for a BN without ``memo_key``: transitions are never memoised, every step evaluates."""
     return None
@@ -144,6 +148,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self._reset_seed = seed
+        self.bn.reseed(seed)
         self._tracker.reset()
         self._step = 0
         self._episode += 1
@@ -158,10 +163,9 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         node = self._node
         if node is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        try:  # a valid action seen before in this BN state; hash-equal keys (1, 1.0, np.int64(1)) map alike
-            hit = node.decisions.get(action)
-        except TypeError:  # unhashable (e.g. a 0-d array): validated below
-            hit = None
+        # an integer action seen before in this BN state; anything else (floats, 0-d arrays, a complex
+        # 1+0j that hashes like 1) is validated by _decision first
+        hit = node.decisions.get(action) if type(action) in _ID_TYPES else None
         executed, d = hit or self._decision(action, node)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         # (events are rare: the proposal is mapped again rather than memoised with the decision)
