@@ -64,7 +64,8 @@ def evaluate(run: Path, p: float, episodes: int) -> dict[str, Any]:
                        t_max=om.DEFAULT_MAX_STEPS, use_masks=placement == "sv")
     fired, illegal = truth.kinds["fired"], truth.kinds["illegal"]
     return {"run": str(run), "placement": placement, "seed": config["seed"], "train_steps": config["steps"],
-            "trained_flip_p": float((config.get("env_config") or {}).get("bn_flip_p", 0.0)), "flip_p": p, "episodes": episodes, "success_rate": res["success_rate"], "norm_return": res["norm_return"],
+            "trained_flip_p": float((config.get("env_config") or {}).get("bn_flip_p", 0.0)),
+            "flip_p": p, "episodes": episodes, "success_rate": res["success_rate"], "norm_return": res["norm_return"],
             "structural_ran": fired + illegal, "illegal_under_true_bn": illegal,
             "illegal_rate": illegal / (fired + illegal) if fired + illegal else 0.0,
             "illegal_per_episode": illegal / episodes, "gate_counts": res["trace_counts"],

@@ -1,7 +1,8 @@
 """Table and plot of the NoisyBN study (``noisy_bn.py``'s rows): success and wrong firings vs flip probability.
 
-Usage: python benchmarks/minigrid/noisy_bn_report.py ROWS.json OUT_PREFIX
-writes OUT_PREFIX.md (mean +- std over seeds per placement and p) and OUT_PREFIX.png.
+Usage: python benchmarks/minigrid/noisy_bn_report.py ROWS.json OUT_PREFIX [BASELINE_EVAL.json...]
+writes OUT_PREFIX.md (mean +- std over seeds per placement and p) and OUT_PREFIX.png. The baseline's
+eval files (a BN-unaware policy: no predicate is read, so no p changes it) are drawn as a reference.
 A row's ``label`` is its placement, plus ``(trained at p)`` for runs trained under a NoisyBN.
 """
 
@@ -47,10 +48,12 @@ def table(summary: dict[tuple[str, float], dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(summary: dict[tuple[str, float], dict[str, Any]], path: Path) -> None:
+def plot(summary: dict[tuple[str, float], dict[str, Any]], path: Path, baseline: float | None = None) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    if baseline is not None:
+        axes[0].axhline(100 * baseline, ls="--", color="grey", label="baseline, no BN (any p)")
     for name in sorted({n for n, _ in summary}):
         pts = sorted((p, s) for (n, p), s in summary.items() if n == name)
         ps = np.array([p for p, _ in pts])
@@ -72,9 +75,15 @@ def main(argv: list[str]) -> None:
     rows = json.loads(Path(argv[0]).read_text())
     prefix = Path(argv[1])
     summary = summarise(rows)
-    prefix.with_suffix(".md").write_text(table(summary))
-    plot(summary, prefix.with_suffix(".png"))
-    print(table(summary))
+    evals = [json.loads(Path(f).read_text()) for f in argv[2:]]
+    baseline = float(np.mean([e["success_rate"] for e in evals])) if evals else None
+    text = table(summary)
+    if baseline is not None:
+        text += (f"\nReference: the baseline (BN-unaware, reads no predicate, so no p changes it): "
+                 f"{100 * baseline:.1f} % over {len(evals)} seeds x {evals[0]['episodes']} episodes.\n")
+    prefix.with_suffix(".md").write_text(text)
+    plot(summary, prefix.with_suffix(".png"), baseline)
+    print(text)
 
 
 if __name__ == "__main__":

@@ -181,7 +181,8 @@ def slot_holds(env_id: str | None) -> dict[str, str]:
     return {slot.structural: str(slot.hold)}
 
 
-def _open_lines(path: Path) -> Iterator[str]:
+def trace_lines(path: Path) -> Iterator[str]:
+    """The lines of a JSON Lines trace, gzipped (``.gz``) or not."""
     if path.suffix == ".gz":
         with gzip.open(path, "rt", encoding="utf-8") as fh:
             yield from fh
@@ -240,7 +241,7 @@ def audit_trace(path: str | Path, *, holds: Mapping[str, str] | None = None, eva
         if len(violations) < MAX_LISTED:
             violations.append(Violation(line, msg))
 
-    for n, text in enumerate(_open_lines(p), start=1):
+    for n, text in enumerate(trace_lines(p), start=1):
         if not text.strip():
             continue
         events += 1

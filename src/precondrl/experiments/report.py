@@ -22,7 +22,6 @@ stated at the top of the page; :data:`CANONICAL_RESULTS` names the current ones.
 from __future__ import annotations
 
 import base64
-import gzip
 import html
 import io
 import json
@@ -30,7 +29,7 @@ import re
 import subprocess
 import tempfile
 from collections import Counter, defaultdict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -38,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from precondrl.core.audit import trace_lines
 from precondrl.core.errors import PrecondError
 from precondrl.experiments import stats
 from precondrl.experiments.registry import DOMAINS, get_domain
@@ -389,15 +389,6 @@ def _trace_file(cell: _Cell) -> Path | None:
     return None
 
 
-def _lines(path: Path) -> Iterator[str]:
-    if path.suffix == ".gz":
-        with gzip.open(path, "rt", encoding="utf-8") as fh:
-            yield from fh
-    else:
-        with path.open(encoding="utf-8") as fh:
-            yield from fh
-
-
 def _rule_counts(path: Path) -> tuple[dict[str, Counter[str]], dict[str, str]]:
     """``({action: Counter(kind)}, {action: rule text})`` of one trace.
 
@@ -406,7 +397,7 @@ def _rule_counts(path: Path) -> tuple[dict[str, Counter[str]], dict[str, str]]:
     """
     counts: dict[str, Counter[str]] = defaultdict(Counter)
     texts: dict[str, str] = {}
-    for line in _lines(path):
+    for line in trace_lines(path):
         if not line.strip():
             continue
         e = json.loads(line)
