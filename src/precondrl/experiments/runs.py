@@ -9,6 +9,7 @@ plus ``trace_<placement>.jsonl`` (every structural firing, block and override).
 from __future__ import annotations
 
 import json
+import os
 import platform
 import shutil
 import subprocess
@@ -356,8 +357,14 @@ def _rows_step(rows: list[dict[str, Any]]) -> int:
     return rows[1]["global_step"] - rows[0]["global_step"] if len(rows) > 1 else rows[0]["global_step"]
 
 
-def raw_env_rate(env_id: str, steps: int = 3000, seed: int = 0) -> float:
-    """Steps/s of the plain env under random actions (measured beside training, same process)."""
+def raw_env_rate(env_id: str, steps: int | None = None, seed: int = 0) -> float:
+    """Steps/s of the plain env under random actions (measured beside training, same process).
+
+    ``steps`` defaults to ``$PRECONDRL_RAW_RATE_STEPS`` or 3000 (the test suite sets a few hundred:
+    the measurement, not the training, is what a short test run would spend its time on).
+    """
+    if steps is None:
+        steps = int(os.environ.get("PRECONDRL_RAW_RATE_STEPS", "3000"))
     env = get_domain(env_id).make_env("raw")
     env.action_space.seed(seed)
     actions = [env.action_space.sample() for _ in range(steps)]
