@@ -5,7 +5,7 @@ Usage: python benchmarks/fetch/repair_action_log.py RUN_DIR STATS POSITIONS [POS
          benchmarks/results/deep-utd2-ln-ebp-rank/partial/baseline-s0-100k/replay_stats.txt 19999
 
 A resume from `replay_buffer.pkl` cuts the buffer's last episode and resets the env (seeded with the run's
-seed), so the stored transitions no longer form one stream. Logs written since session 21 record where
+seed), so the stored transitions no longer form one stream. Logs written since commit 5c9f251 (2026-12-17) record where
 (`resets`); older logs do not, and their replay fails the digest check from the first such resume on.
 Each POSITIONS argument is one guess, comma-separated buffer positions (a resume from the checkpoint at
 step c of a run never resumed before stores its next transition at position c - 1). The guesses are
@@ -17,8 +17,8 @@ the rebuilt buffer go into RUN_DIR's action log (the format `--resume` now check
 is saved as RUN_DIR/replay_buffer.pkl, so that `--resume` needs no second replay. Nothing is written if no
 guess is accepted.
 
-STATS must come from the same `replay_stats.py` as the rebuilt buffer's. Session 21's two repairs compared
-the 50-step-block statistics of the version at commit 7d24900; since session 22 `replay_stats.py` cuts
+STATS must come from the same `replay_stats.py` as the rebuilt buffer's. The two repairs of 2026-12-17 (5c9f251) compared
+the 50-step-block statistics of the version at commit 7d24900; since 2026-12-17 (after 7d24900) `replay_stats.py` cuts
 episodes where the buffer's own `ep_start` says, so check those repairs out at 7d24900 to repeat them.
 """
 

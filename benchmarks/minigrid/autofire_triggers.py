@@ -12,7 +12,7 @@ with the default BN's legality, and one auto-fire condition for ``drop_key`` at 
 * ``never``: the verifier never drops the key on its own (every other action still auto-fires).
 
 Each condition is applied by a gate that filters the drop out of the auto-fire candidates, so
-the BN's own ``fire_when`` is not read here. Session 27 chose ``side`` for the BN on the first
+the BN's own ``fire_when`` is not read here. Commit 1e5bccf (2026-12-18) chose ``side`` for the BN on the first
 500 seeds of the 10M seed-0 baseline (``near`` was the only other condition tried before it).
 """
 

@@ -2,14 +2,14 @@
 
 Usage: python benchmarks/minigrid/sv_paired.py RUN_DIR [EPISODES [DROP_RULE:DROP_AUTOFIRE [FIRST_SEED]]] > paired.json
 (the BN's ``make_bn`` options, default ``ball_route:ball_beside``; ``local:legal`` is the BN of
-sessions 2-26; episodes use env seeds FIRST_SEED.., default ``EVAL_SEED``)
+the commits before 1e5bccf; episodes use env seeds FIRST_SEED.., default ``EVAL_SEED``)
 
 Every episode is run six times on the same env seed and the same policy draws
 (``run_episodes``' per-episode stream and ``coupled_sample``): as the baseline, as SV without
 auto-firing (``sv_block``), as the paper's SV (``sv``: block + auto-fire, where the BN's
 ``fire_when`` holds), as SV auto-firing only in place of a blocked proposal
 (``autofire="on_block"``), as ``sv_block`` whose blocked draws are
-redrawn among all legal actions (the semantics before session 12), and as ``sv_block`` without
+redrawn among all legal actions (the semantics before commit f2cb245), and as ``sv_block`` without
 the mask, where the verifier replaces a blocked proposal by the no-op (``done``). Under the coupled sampler an SV run is
 the baseline's own trajectory until the first step where the BN changes the action: the mask
 binds (the policy's draw was an illegal structural action and is redrawn among the legal ones)

@@ -15,7 +15,7 @@ from precondrl.placements.wrappers import Enforcer
 
 STEPS = 6000
 dom = get_domain("minigrid-om-1dlh")
-# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN of sessions 2-26)
+# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN before commit 1e5bccf)
 bn_options = dict(zip(("drop_rule", "drop_autofire"), os.environ["BN"].split(":"), strict=True)) if os.environ.get("BN") else {}
 se = Enforcer(dom.make_env("raw"), dom.make_bn(**bn_options))
 nav = se.bn.navigation

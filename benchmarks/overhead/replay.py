@@ -17,7 +17,7 @@ from precondrl.placements.wrappers import Enforcer
 
 mode, n = sys.argv[1], int(sys.argv[2])
 dom = get_domain("minigrid-om-1dlh")
-# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN of sessions 2-26)
+# BN=DROP_RULE:DROP_AUTOFIRE picks make_bn's options (e.g. local:legal, the BN before commit 1e5bccf)
 bn_options = dict(zip(("drop_rule", "drop_autofire"), os.environ["BN"].split(":"), strict=True)) if os.environ.get("BN") else {}
 plan = json.loads(Path(__file__).with_name("plan.json").read_text())
 seeds, ends = plan["seeds"], set(plan["ends"])

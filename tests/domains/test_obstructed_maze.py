@@ -234,7 +234,7 @@ def test_ball_route_of_one_view_and_of_a_batch_agree():
 
 
 def test_local_drop_rule_never_disconnects_the_grid():
-    """``drop_rule="local"`` (sessions 2-26): a droppable cell disconnects nothing at all."""
+    """``drop_rule="local"`` (the BN before commit 1e5bccf): a droppable cell disconnects nothing at all."""
     bn = make_bn(drop_rule="local")
     env = Enforcer(_raw(), bn)
     rng = np.random.default_rng(2)

@@ -48,7 +48,7 @@ Predicates (the paper's 9, and ``ball_beside``):
   in the doorway is not); or (b) ``ball_route``: the blue ball is in view and reachable without
   the front cell, so the key may block a passage the task no longer needs (e.g. the doorway
   behind the agent once it stands in the ball's room). ``drop_rule="local"`` keeps (a) only (the
-  rule of sessions 2-26).
+  rule of the commits before 1e5bccf).
 * ``carrying_key``, ``carrying_ball``, ``hands_empty``: what the agent carries.
 * ``ball_beside`` (a 10th predicate, beyond the paper's 9, read only by SV, through ``drop_key``'s ``fire_when``):
   the blue ball is in one of the agent's side cells (``image[2, 6]``, ``image[4, 6]``), so after a
@@ -207,7 +207,7 @@ def make_bn(*, drop_rule: DropRule = "ball_route", drop_autofire: DropAutofire =
         drop_autofire: ``"ball_beside"`` (default): SV auto-fires ``drop_key`` only with the ball
             beside the agent (``fire_when``; adds the predicate ``ball_beside``); ``"legal"``:
             wherever it is legal (the paper's SV). ``drop_rule="local",
-            drop_autofire="legal"`` is the BN of sessions 2-26.
+            drop_autofire="legal"`` is the BN of the commits before 1e5bccf.
     """
     if drop_rule not in ("ball_route", "local"):
         raise ValueError(f"unknown drop_rule {drop_rule!r}; use 'ball_route' or 'local'")
