@@ -58,18 +58,25 @@ def test_a_baseline_that_never_learns_gives_a_speedup_lower_bound(tmp_path, caps
     assert ">=1.67" in capsys.readouterr().out
 
 
-def test_a_variant_row_names_its_paper_placement_and_sits_beside_the_papers_numbers(tmp_path, capsys):
+def test_a_variant_row_names_its_paper_placement_but_not_the_papers_numbers(tmp_path, capsys):
+    # issue 35: method names are exact, so the paper's SE is printed beside `se` only, never beside a
+    # variant of it (before, it stood beside "SE + g* targets" when `se` had no result)
     _run(tmp_path, "baseline-s0", "baseline", 0, [0.2, 0.9])
     _run(tmp_path, "se_targets-s0", "se_targets", 0, [1.0, 1.0])
     assert main(["table", ENV, "--json", "--results", str(tmp_path)]) == 0
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
     assert rows["se_targets"]["placement"] == "se" and rows["baseline"]["placement"] == "baseline"
+    assert rows["se_targets"]["setting"] == "variant" and rows["baseline"]["setting"] == "paper"
     assert main(["table", ENV, "--results", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     se_line = next(x for x in lines if x.startswith("SE + g* targets"))
-    assert se_line.split("|")[1].split()[:2] == ["100k", "97.0"]  # the paper's SE row
-    assert not any(x.startswith("SE: ") for x in lines)  # no "(no result yet)" row for SE
+    assert se_line.split("|")[1].split()[:2] == ["-", "-"]  # no paper numbers beside a variant
+    se_paper = next(x for x in lines if x.startswith("SE: "))  # the paper's SE: "(no result yet)"
+    assert "no result yet" in se_paper and se_paper.split("|")[1].split()[:2] == ["100k", "97.0"]
     assert any(x.startswith("SL: ") and "no result yet" in x for x in lines)
+    # the paper's rows (with the ones we lack) under their heading, the variants under theirs
+    paper_at, variant_at = lines.index("-- The paper's setups --"), lines.index("-- Variants (not the paper's setups) --")
+    assert paper_at < lines.index(se_paper) < variant_at < lines.index(se_line)
 
 
 def test_every_row_carries_its_iqm_and_bootstrap_interval_over_seeds(tmp_path, capsys):

@@ -405,6 +405,7 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
              deterministic: bool, obs_norm: Any) -> dict[str, Any]:
     env = make_env()
     successes: list[float] = []
+    distances: list[float | None] = []
     counts: dict[str, int] = {}
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
@@ -415,11 +416,28 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
             obs, _, term, trunc, info = env.step(action)
             done = term or trunc
         successes.append(float(info.get("is_success", 0.0)))
+        distances.append(_final_distance(env))
         for key, v in info.get("precond", {}).get("episode", {}).items():
             counts[key] = counts.get(key, 0) + int(v)
     env.close()
-    return {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts,
-            "success": [int(x) for x in successes]}
+    out: dict[str, Any] = {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts,
+                           "success": [int(x) for x in successes]}
+    final = [d for d in distances if d is not None]
+    if len(final) == len(distances):  # the paper's success: within 0.02 m of the goal at the episode's end
+        from precondrl.domains.fetch import SUCCESS_2CM
+
+        out["final_distance"] = [round(d, 6) for d in final]
+        out["success_2cm"] = float(np.mean(np.array(final) < SUCCESS_2CM))
+    return out
+
+
+def _final_distance(env: gym.Env[Any, Any]) -> float | None:
+    """The raw goal env's achieved goal to its goal (Fetch: cube to goal, metres); None for another env."""
+    raw: Any = env.unwrapped
+    goal, get_obs = getattr(raw, "goal", None), getattr(raw, "_get_obs", None)
+    if goal is None or get_obs is None:
+        return None
+    return float(np.linalg.norm(get_obs()["achieved_goal"] - goal))
 
 
 def _purge_tensorboard(model: Any, step: int) -> None:

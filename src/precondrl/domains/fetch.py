@@ -71,12 +71,14 @@ from precondrl.core.bn import PreconditionBN, Predicate, State, StructuralAction
 from precondrl.core.errors import ObservationLayoutError
 from precondrl.placements.compound import SlotSpec
 
-__all__ = ["ENV_ID", "FetchThresholds", "ScriptedPickPlace", "make_bn", "make_slot", "make_env", "make_targets",
-           "target_within", "check_observation", "GRIPPER"]
+__all__ = ["ENV_ID", "FetchThresholds", "ProportionalController", "ScriptedPickPlace", "SUCCESS_2CM",
+           "make_bn", "make_slot", "make_env", "make_targets", "target_within", "check_observation", "cube_goal_distance",
+           "GRIPPER"]
 
 ENV_ID = "FetchPickAndPlace-v4"
 GRIPPER = 3
 OBS_DIM = 25
+SUCCESS_2CM = 0.02  # the paper's success: the cube within 0.02 m of the goal at episode end (the env's is 0.05 m)
 
 
 @dataclass(frozen=True)
@@ -229,7 +231,8 @@ def target_within(th: FetchThresholds | None = None) -> Any:
 def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl", "sl_targets"] = "baseline", *,
              tracer: Any = None,
              thresholds: FetchThresholds | None = None, max_episode_steps: int | None = None,
-             sl_head: Any = None, sl_training: bool = True, seed: int = 0, **_: Any) -> gym.Env[Any, Any]:
+             sl_head: Any = None, sl_training: bool = True, seed: int = 0, bn: PreconditionBN | None = None,
+             **_: Any) -> gym.Env[Any, Any]:
     """FetchPickAndPlace-v4 wrapped for a placement.
 
     ``sl``: a :class:`~precondrl.placements.compound_learner.CompoundLearner`; pass ``sl_head`` (the
@@ -237,6 +240,8 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     ``se_targets``: SE plus :class:`~precondrl.placements.targets.SubgoalTargets`: the policy's goal is
     g*'s target (the block, then the goal) and its achieved goal the gripper, as in the taxi's legs.
     ``sl_targets``: the same targets over SL (P_psi still decides the gripper, with no mask).
+    ``bn``: the precondition BN the wrappers read instead of ``make_bn(thresholds)`` (e.g. one whose
+    rules were altered, to test what a placement reads); the slot still comes from ``thresholds``.
     """
     import gymnasium_robotics
 
@@ -253,7 +258,7 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     if placement == "raw":
         return env
     env = _CheckedLayout(env)
-    bn, slot = make_bn(thresholds), make_slot(thresholds)
+    bn, slot = (make_bn(thresholds) if bn is None else bn), make_slot(thresholds)
     if placement == "se":
         return CompoundEnforcer(env, bn, slot, tracer=tracer)
     if placement == "se_targets":
@@ -310,3 +315,57 @@ class ScriptedPickPlace:
             return motion
         self._closing = bool(v["holding"] or v["gripper_at_block"] or (self._closing and v["reached"]))
         return np.append(motion, np.float32(-1.0 if self._closing else 1.0)).astype(np.float32)
+
+
+def cube_goal_distance(env: gym.Env[Any, Any]) -> float:
+    """The cube's distance to the env's own goal now (metres), read from the unwrapped env.
+
+    Whatever the wrappers hand the policy as its goals (``se_targets`` rewrites them), this is the
+    task's distance: the raw env's ``achieved_goal`` (the cube) against its ``goal``. At an episode's
+    end, ``< SUCCESS_2CM`` is the paper's success and ``< 0.05`` the env's ``is_success``.
+    """
+    raw: Any = env.unwrapped
+    return float(np.linalg.norm(raw._get_obs()["achieved_goal"] - raw.goal))
+
+
+class ProportionalController:
+    """The reference policy ``a = clip(gain * (desired_goal - achieved_goal), -1, 1)``: no learning.
+
+    It moves the policy's achieved point straight at its desired goal. On ``make_env("se_targets")``
+    those are the gripper and g*'s target (the cube, then the goal) while SE closes the gripper, so
+    this controller solves the task with no learning at all: what that variant's design gives for
+    free (the table's ``p_controller_targets`` row). On ``make_env("se")`` they are the cube and the
+    env's goal, and a 3-D motion that pushes at nothing rarely moves the cube there.
+
+    Args:
+        gain: proportional gain (metres to action units); the issue's controller uses 10.
+
+    Raises:
+        ValueError: ``gain`` is not a positive finite number.
+
+    Example:
+        >>> env = make_env("se_targets")  # doctest: +SKIP
+        >>> ctl = ProportionalController(); obs, _ = env.reset(seed=0)  # doctest: +SKIP
+        >>> obs, *_ = env.step(ctl(obs))  # doctest: +SKIP
+    """
+
+    def __init__(self, gain: float = 10.0) -> None:
+        if not (isinstance(gain, int | float) and np.isfinite(gain) and gain > 0):
+            raise ValueError(f"ProportionalController: gain must be a positive finite number, got {gain!r}")
+        self.gain = float(gain)
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        """The motion for one goal-dict observation (``desired_goal``/``achieved_goal``, 3-D each).
+
+        Raises:
+            ObservationLayoutError: ``obs`` is not a dict with 3-D ``desired_goal`` and ``achieved_goal``.
+        """
+        if not isinstance(obs, dict) or not {"desired_goal", "achieved_goal"} <= set(obs):
+            keys = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
+            raise ObservationLayoutError(f"ProportionalController expects a goal dict with desired_goal and "
+                                         f"achieved_goal, got {keys}")
+        desired, achieved = np.asarray(obs["desired_goal"]), np.asarray(obs["achieved_goal"])
+        if desired.shape != (3,) or achieved.shape != (3,):
+            raise ObservationLayoutError(f"ProportionalController expects 3-D goals, got desired_goal {desired.shape} "
+                                         f"and achieved_goal {achieved.shape}")
+        return np.clip(self.gain * (desired - achieved), -1.0, 1.0).astype(np.float32)

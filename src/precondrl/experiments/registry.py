@@ -26,7 +26,9 @@ class Domain:
         make_env: ``(placement, max_steps=..., flat=..., tracer=...) -> env``.
         make_bn: builds the domain's precondition BN.
         t_max: horizon the normalised return divides by.
-        paper: the paper's rows, ``{method: {env_steps, success_mean, success_std, norm_return}}``.
+        paper: the paper's rows, ``{method: {env_steps, success_mean, success_std, norm_return}}`` (fractions,
+            not percent; NaN where the paper gives none); the taxi's add its Table 3 route metrics
+            ``dijkstra_match``, ``path_ratio`` and ``spl``.
         agent: ``"ppo_rnd"`` (own loop) or ``"sac_her"`` (SB3).
         eval_episodes: default evaluation episodes.
         env_options: ``options -> make_env keyword arguments`` for ``--env-set KEY=VALUE`` (kept in
@@ -98,12 +100,15 @@ def _astoria() -> Domain:
     from precondrl.domains import astoria
 
     nan = float("nan")
+    # Table 3 (Figure 4b of the paper): "SV: GNN & 1M & 70.8 +- 2.2 & 76.4 & 1.03 & 0.68",
+    # "SE: GNN & 1M & 68.4 +- 4.4 & 75.9 & 1.04 & 0.66", "SL: GNN & 6M & 64.0 +- 2.1 & 40.6 & 1.11 & 0.58"
     paper = {
         "sv": {"env_steps": 1e6, "success_mean": 0.708, "success_std": 0.022, "norm_return": nan,
-               "path_ratio": 1.03, "spl": 0.68, "dijkstra_match": 0.764},
+               "dijkstra_match": 0.764, "path_ratio": 1.03, "spl": 0.68},
         "se": {"env_steps": 1e6, "success_mean": 0.684, "success_std": 0.044, "norm_return": nan,
-               "path_ratio": 1.03, "spl": 0.68, "dijkstra_match": 0.764},
-        "sl": {"env_steps": 6e6, "success_mean": 0.640, "success_std": 0.021, "norm_return": nan},
+               "dijkstra_match": 0.759, "path_ratio": 1.04, "spl": 0.66},
+        "sl": {"env_steps": 6e6, "success_mean": 0.640, "success_std": 0.021, "norm_return": nan,
+               "dijkstra_match": 0.406, "path_ratio": 1.11, "spl": 0.58},
     }
     return Domain("astoria-taxi", "precondrl/TaxiRouting-Astoria", astoria.make_env, astoria.make_bn, 200, paper,
                   agent="gnn_her", eval_episodes=5000, policy_label="GNN + HER")

@@ -47,6 +47,7 @@ from precondrl.experiments.tables import (
     ROUTE_KEYS,
     collect_rows,
     collect_run_curves,
+    eval_method,
     method_label,
     paper_beside,
 )
@@ -124,13 +125,15 @@ def _cells(env_id: str, folder: Path) -> list[_Cell]:
     """Every (method, seed) evaluation, as :func:`~precondrl.experiments.tables.collect_rows` counts them."""
     root = folder / env_id
     per: dict[tuple[str, int], _Cell] = {}
+    configs: dict[Path, dict[str, Any] | None] = {}
     for p in sorted(root.rglob("eval_*.json")) if root.is_dir() else []:
         if not p.is_file():
             continue
         r = json.loads(p.read_text())
         if r.get("env_id") != env_id:
             continue
-        per[(r["placement"], int(r["seed"]))] = _Cell(r["placement"], int(r["seed"]), p, r)
+        method = eval_method(env_id, r, p, configs)  # a taxi GoalVIN run of `se` is `se_vin`, as in the table
+        per[(method, int(r["seed"]))] = _Cell(method, int(r["seed"]), p, r)
     return sorted(per.values(), key=lambda c: (_rank(c.method), c.seed))
 
 

@@ -1,38 +1,77 @@
-"""The paper's result tables, rebuilt from result files (tables only read, never train)."""
+"""The paper's result tables, rebuilt from result files (tables only read, never train).
+
+Every row has a ``setting``: the paper's own setup (``baseline``, ``sv``, ``se``, ``sl``, by exact
+name), a variant of one (``se_targets``, a taxi GoalVIN run ``se_vin``, ...) or a reference (a
+peer, or a row that learns nothing: greedy, Dijkstra, the proportional controller, the untrained
+GoalVINs). Tables list them in that order under one heading each. Reference rows are result
+folders like any run's, written by :mod:`precondrl.experiments.references` (which says how).
+"""
 
 from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from precondrl.domains.fetch import SUCCESS_2CM  # the paper's Fetch success: within 0.02 m at episode end
 from precondrl.experiments.registry import get_domain
 
-__all__ = ["CURVE_SOURCES", "METHOD_LABELS", "PAPER_PLACEMENT", "collect_rows", "collect_run_curves", "format_table", "method_label",
-           "paper_beside"]
+__all__ = ["CURVE_SOURCES", "METHOD_LABELS", "PAPER_METHODS", "PAPER_PLACEMENT", "REFERENCE_METHODS", "SETTINGS",
+           "SETTING_HEADINGS", "SUCCESS_2CM", "collect_rows", "collect_run_curves", "eval_method", "format_table",
+           "method_label", "paper_beside", "plot_curves", "reference_levels", "run_method", "setting_of"]
 
+# Row order: the paper's setups, then the variants, then the references (report.py sorts by this too).
 METHOD_LABELS = {
     "baseline": "{pi} (baseline)",
     "sv": "SV: {pi}",
-    "sv_block": "SV, block only: {pi}",
     "se": "SE: {pi}",
+    "sl": "SL: {pi}",
+    "sv_block": "SV, block only: {pi}",
     "se_targets": "SE + g* targets: {pi}",
     "sl_targets": "SL + g* targets: {pi}",
-    "sl": "SL: {pi}",
+    "sv_vin": "SV: GoalVIN + HER (variant)",
+    "se_vin": "SE: GoalVIN + HER (variant)",
+    "sl_vin": "SL: GoalVIN + HER (variant)",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
+    "p_controller_targets": "P-controller on g* targets (no learning)",
     "greedy": "greedy geometric walker",
     "dijkstra": "Dijkstra (optimum)",
+    "vin_untrained": "GoalVIN, untrained (initial costs)",
+    "vin_lengths": "GoalVIN, costs = edge lengths",
 }
 
 
 # The paper's placement each method is a variant of (None: a peer or a reference, not a placement).
 PAPER_PLACEMENT: dict[str, str | None] = {
     "baseline": "baseline", "sv": "sv", "sv_block": "sv", "se": "se", "se_targets": "se",
-    "sl": "sl", "sl_targets": "sl", "maskable_ppo": None, "greedy": None, "dijkstra": None,
+    "sl": "sl", "sl_targets": "sl", "sv_vin": "sv", "se_vin": "se", "sl_vin": "sl", "maskable_ppo": None,
+    "p_controller_targets": None, "greedy": None, "dijkstra": None, "vin_untrained": None, "vin_lengths": None,
 }
+
+#: a row's ``setting``: the paper's own setup, a variant of one, or a reference (a peer or a row with no placement)
+SETTINGS = ("paper", "variant", "reference")
+SETTING_HEADINGS = {
+    "paper": "The paper's setups",
+    "variant": "Variants (not the paper's setups)",
+    "reference": "References (peers, and what a design gives with no learning)",
+}
+#: the paper's own setups, by exact method name: ``se`` is the paper's SE and nothing else
+PAPER_METHODS = ("baseline", "sv", "se", "sl")
+#: rows that are no placement of the BN: a peer (MaskablePPO, which learns with the BN's mask) and
+#: rows that learn nothing (the proportional controller, greedy, Dijkstra, the two GoalVINs)
+REFERENCE_METHODS = ("maskable_ppo", "p_controller_targets", "greedy", "dijkstra", "vin_untrained", "vin_lengths")
+_TAXI_POLICY = {"greedy": "greedy", "dijkstra": "dijkstra", "vin_untrained": "vin", "vin_lengths": "vin"}
+
+
+def setting_of(method: str) -> str:
+    """``"paper"``, ``"variant"`` or ``"reference"`` for a method name (any unknown name is a variant)."""
+    if method in PAPER_METHODS:
+        return "paper"
+    return "reference" if method in REFERENCE_METHODS else "variant"
 
 
 def method_label(env_id: str, method: str) -> str:
@@ -45,40 +84,106 @@ _ORDER = list(METHOD_LABELS)
 ROUTE_KEYS = ("dijkstra_match", "path_ratio", "spl")
 
 
+def _rank(method: str) -> tuple[int, int, str]:
+    return SETTINGS.index(setting_of(method)), _ORDER.index(method) if method in _ORDER else len(_ORDER), method
+
+
+def run_method(env_id: str, placement: str, config: dict[str, Any] | None) -> str:
+    """The method name of a ``placement`` evaluated from a run with ``config`` (its ``config.json``).
+
+    On the taxi a run of ``sv``/``se``/``sl`` whose ``agent_config.arch`` is ``"vin"`` (GoalVIN, a
+    value-iteration net with a built-in Bellman backup) is the variant ``sv_vin``/``se_vin``/``sl_vin``;
+    any other arch (the message-passing GNN, ``"mpnn"``, also when the config does not say) keeps
+    the paper's name. Everywhere else the name is the placement itself.
+    """
+    if get_domain(env_id).agent != "gnn_her" or placement not in ("sv", "se", "sl"):
+        return placement
+    arch = ((config or {}).get("agent_config") or {}).get("arch", "mpnn")
+    return f"{placement}_vin" if arch == "vin" else placement
+
+
+def _read_config(run_dir: Path, cache: dict[Path, dict[str, Any] | None]) -> dict[str, Any] | None:
+    if run_dir not in cache:
+        p = run_dir / "config.json"
+        cache[run_dir] = json.loads(p.read_text()) if p.is_file() else None
+    return cache[run_dir]
+
+
+def eval_method(env_id: str, result: dict[str, Any], eval_path: str | Path,
+                configs: dict[Path, dict[str, Any] | None] | None = None) -> str:
+    """The method name of one ``eval_*.json`` (``result``, read from ``eval_path``): :func:`run_method`
+    of its ``placement`` and the ``config.json`` beside it (``configs``: a cache of the configs read,
+    by run folder, shared between calls)."""
+    run_dir = Path(eval_path).parent
+    return run_method(env_id, str(result["placement"]), _read_config(run_dir, {} if configs is None else configs))
+
+
+def _policy(method: str) -> str:
+    """The taxi's routing policy of a method: ``gnn``, ``vin``, ``greedy`` or ``dijkstra``."""
+    if method in _TAXI_POLICY:
+        return _TAXI_POLICY[method]
+    return "vin" if method.endswith("_vin") else "gnn"
+
+
 def _eval_files(root: Path, env_id: str) -> list[Path]:
     return sorted(p for p in root.rglob("eval_*.json") if p.is_file())
+
+
+def _evaluations(env_id: str, results_dir: str | Path) -> dict[str, dict[int, dict[str, Any]]]:
+    """``{method: {seed: eval result}}`` of every ``eval_*.json`` of ``env_id`` (a seed evaluated twice: the
+    last file in path order)."""
+    root = Path(results_dir) / env_id
+    per: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
+    configs: dict[Path, dict[str, Any] | None] = {}
+    if root.exists():
+        for p in _eval_files(root, env_id):
+            r = json.loads(p.read_text())
+            if r.get("env_id") != env_id:
+                continue
+            per[eval_method(env_id, r, p, configs)][int(r["seed"])] = r
+    return per
+
+
+def _success_2cm(r: dict[str, Any]) -> float | None:
+    """One evaluation's share of episodes ending with the cube within 2 cm of the goal, if it recorded it."""
+    if isinstance(r.get("success_2cm"), int | float):
+        return float(r["success_2cm"])
+    dist = r.get("final_distance")
+    if isinstance(dist, list) and dist:
+        return float(np.mean(np.asarray(dist, dtype=float) < SUCCESS_2CM))
+    return None
 
 
 def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *, reps: int | None = None,
                  seed: int | None = None) -> list[dict[str, Any]]:
     """One row per method: mean +- std and IQM [95 % CI] of success over seeds, return, env steps.
 
-    ``method`` is the exact placement run (e.g. ``se_targets``); ``placement`` is the paper's
-    placement it is a variant of (``baseline``, ``sv``, ``se``, ``sl``; None for a peer). Reads
-    every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice counts
-    once (the last file in path order). ``seeds`` and ``success_runs`` list each seed's success;
-    ``iqm``, ``ci_low`` and ``ci_high`` are their interquartile mean and its stratified bootstrap
-    interval over runs (rliable, :mod:`precondrl.experiments.stats`; ``n_seeds`` runs, seeded by
-    ``seed``, ``reps`` replications: the same files give the same interval).
+    ``method`` is the exact method (e.g. ``se_targets``; a taxi GoalVIN run of ``se`` is ``se_vin``,
+    see :func:`run_method`); ``placement`` is the paper's placement it is a variant of
+    (``baseline``, ``sv``, ``se``, ``sl``; None for a reference); ``setting`` says whether it is
+    the paper's setup, a variant or a reference (:func:`setting_of`), and rows come in that order.
+    Reads every ``eval_<placement>.json`` under ``results_dir/<env_id>``; a seed evaluated twice
+    counts once (the last file in path order). ``seeds`` and ``success_runs`` list each seed's
+    success; ``iqm``, ``ci_low`` and ``ci_high`` are their interquartile mean and its stratified
+    bootstrap interval over runs (rliable, :mod:`precondrl.experiments.stats`; ``n_seeds`` runs,
+    seeded by ``seed``, ``reps`` replications: the same files give the same interval).
+
+    Fetch rows add ``success_2cm`` (mean over seeds of the share of episodes whose final cube-goal
+    distance is below 0.02 m, the paper's threshold, beside ``success_mean`` at the env's 0.05 m;
+    None when a seed's evaluation did not record it) and ``success_2cm_runs``. Taxi rows add
+    ``policy`` (``gnn``, ``vin``, ``greedy`` or ``dijkstra``).
     """
     from precondrl.experiments import stats
 
     reps = stats.DEFAULT_REPS if reps is None else reps
     seed = stats.DEFAULT_SEED if seed is None else seed
-    get_domain(env_id)  # validates the id
+    dom = get_domain(env_id)  # validates the id
     if not Path(results_dir).exists():
         return []
-    root = Path(results_dir) / env_id
-    per: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
-    if root.exists():
-        for p in _eval_files(root, env_id):
-            r = json.loads(p.read_text())
-            if r.get("env_id") != env_id:
-                continue
-            per[r["placement"]][int(r["seed"])] = r
+    per = _evaluations(env_id, results_dir)
     rows = []
     speed = speedups(collect_curves(env_id, results_dir))
-    for method in sorted(per, key=lambda m: _ORDER.index(m) if m in _ORDER else 99):
+    for method in sorted(per, key=_rank):
         by_seed = dict(sorted(per[method].items()))
         res = list(by_seed.values())
         succ = np.array([r["success_rate"] for r in res])
@@ -86,6 +191,7 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
         rows.append({
             "method": method,
             "placement": PAPER_PLACEMENT.get(method),
+            "setting": setting_of(method),
             "env_steps": int(np.mean([r["env_steps"] for r in res])),
             "success_mean": float(succ.mean()),
             "success_std": float(succ.std(ddof=1)) if len(succ) > 1 else 0.0,
@@ -97,6 +203,12 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
             "episodes_per_seed": int(np.mean([r["episodes"] for r in res])),
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
         })
+        if dom.agent == "sac_her":  # Fetch: the paper's 2 cm success beside the env's 5 cm
+            two = [_success_2cm(r) for r in res]
+            rows[-1]["success_2cm"] = None if None in two else float(np.mean([t for t in two if t is not None]))
+            rows[-1]["success_2cm_runs"] = two
+        if dom.agent == "gnn_her":
+            rows[-1]["policy"] = _policy(method)
         if speed:
             rows[-1].update({k: speed.get(method, {}).get(k) for k in (
                 "steps_to_80pct", "speedup", "steps_to_level", "speedup_level", "speedup_level_bound")})
@@ -104,6 +216,13 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
             if all(k in r for r in res):
                 rows[-1][k] = float(np.nanmean([np.nan if r[k] is None else r[k] for r in res]))
     return rows
+
+
+def reference_levels(env_id: str, results_dir: str | Path = "benchmarks/results") -> dict[str, float]:
+    """``{reference method: mean success over its seeds}`` (drawn as flat lines by :func:`plot_curves`)."""
+    per = _evaluations(env_id, results_dir) if Path(results_dir).exists() else {}
+    return {m: float(np.mean([r["success_rate"] for r in by_seed.values()]))
+            for m, by_seed in sorted(per.items(), key=lambda kv: _rank(kv[0])) if setting_of(m) == "reference"}
 
 
 #: learning-curve sources in ``metrics.jsonl``, best first: (metric, step key, what it measures)
@@ -123,7 +242,8 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
     ``results_dir/<env_id>`` once, taking each ``(metric, step_key, _)`` of ``sources`` the rows
     hold (``success_eval`` at ``global_step`` by default); a baseline run's ``<metric>_sv`` rows
     give an SV curve. Non-finite values (a training success before any episode ended) are left
-    out. Runs are in path order.
+    out. Runs are in path order; a run's method is :func:`run_method` (a taxi GoalVIN run of
+    ``se`` is ``se_vin``).
     """
     root = Path(results_dir) / env_id
     per: dict[str, dict[str, list[dict[int, float]]]] = defaultdict(lambda: defaultdict(list))
@@ -134,7 +254,7 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
             continue
         rows = [json.loads(x) for x in mpath.read_text().splitlines() if x.strip()]
         for metric, step_key, _ in sources:
-            for key, method in ((metric, cfg["placement"]), (f"{metric}_sv", "sv")):
+            for key, method in ((metric, run_method(env_id, cfg["placement"], cfg)), (f"{metric}_sv", "sv")):
                 curve = {int(r[step_key]): float(r[key]) for r in rows
                          if step_key in r and isinstance(r.get(key), int | float) and np.isfinite(r[key])}
                 if curve:
@@ -190,25 +310,68 @@ def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
     return out
 
 
-def plot_curves(env_id: str, curves: dict[str, dict[str, Any]], path: str | Path) -> str:
-    """Mean line and std band over seeds per method (the paper's Figure 3a)."""
+def _plot_method(ax: Any, env_id: str, method: str, c: dict[str, Any], **kw: Any) -> None:
+    x, m, sd = np.array(c["steps"]), np.array(c["mean"]), np.array(c["std"])
+    line = ax.plot(x, m, label=kw.pop("label", f"{_label(env_id, method)} ({c['n_seeds']} seeds)"), **kw)[0]
+    ax.fill_between(x, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), alpha=0.2 if not kw else 0.08,
+                    color=line.get_color())
+
+
+def plot_curves(env_id: str, curves: dict[str, dict[str, Any]], path: str | Path,
+                references: Mapping[str, float] | None = None) -> str:
+    """Mean line and std band over seeds per method: the paper's Figure 3a.
+
+    The paper's setups (baseline, SV, SE, SL) share the first panel; when any variant has a curve
+    (``se_targets``, ...) the variants get a second panel, with the baseline's curve repeated there
+    (dashed) to compare with. References go in the last panel: those with a curve as curves, and
+    each of ``references`` (``{method: success}``, e.g. :func:`reference_levels`; a NaN or None
+    value is left out) as a flat dotted line, since they learn nothing.
+
+    Args:
+        env_id: the domain (for the row labels).
+        curves: :func:`collect_curves`'s output.
+        path: the image file to write (its folder is created).
+        references: flat reference levels to draw.
+
+    Returns:
+        ``str(path)``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for method in sorted(curves, key=lambda m: _ORDER.index(m) if m in _ORDER else 99):
-        c = curves[method]
-        x, m, sd = np.array(c["steps"]), np.array(c["mean"]), np.array(c["std"])
-        ax.plot(x, m, label=f"{_label(env_id, method)} ({c['n_seeds']} seeds)")
-        ax.fill_between(x, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(0, 1.02)
-    ax.set_title(f"{env_id}: success vs env steps (mean +- std)")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.grid(alpha=0.3)
+    groups: dict[str, list[str]] = {k: [] for k in SETTINGS}
+    for method in sorted(curves, key=_rank):
+        groups[setting_of(method)].append(method)
+    flat = {m: float(v) for m, v in (references or {}).items() if v is not None and np.isfinite(v)}
+    two = bool(groups["variant"])
+    fig, axes = plt.subplots(1, 2 if two else 1, figsize=(12.0 if two else 6.4, 4.0), sharey=True, squeeze=False)
+    panels = list(axes[0])
+    for method in groups["paper"]:
+        _plot_method(panels[0], env_id, method, curves[method])
+    if two:
+        if "baseline" in curves:
+            _plot_method(panels[1], env_id, "baseline", curves["baseline"], color="0.5", linestyle="--",
+                         label=f"{_label(env_id, 'baseline')} (as on the left)")
+        for method in groups["variant"]:
+            _plot_method(panels[1], env_id, method, curves[method])
+    last = panels[-1]
+    for method in groups["reference"]:
+        _plot_method(last, env_id, method, curves[method])
+    for method, level in flat.items():
+        if method not in curves:
+            last.axhline(level, linestyle=":", linewidth=1.5, color="k" if len(flat) == 1 else None,
+                         label=f"{_label(env_id, method)}: {100 * level:.1f} % (reference)")
+    titles = ["the paper's setups", "variants (not the paper's setups)"] if two else ["success vs env steps"]
+    for ax, title in zip(panels, titles, strict=True):
+        ax.set_xlabel("env steps")
+        ax.set_ylim(0, 1.02)
+        ax.set_title(f"{env_id}: {title} (mean +- std)", fontsize=10)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="lower right", fontsize=7)
+    panels[0].set_ylabel("success rate")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
@@ -233,16 +396,12 @@ def _pct(mean: Any, std: Any) -> str:
 def paper_beside(env_id: str, methods: list[str]) -> dict[str, str]:
     """``{our method: the paper's row printed beside it}``.
 
-    The paper's numbers go beside its own method's row or, when that has no result, beside the
-    first variant of the same placement (e.g. SE's beside "SE + g* targets").
+    Method names are exact: the paper's numbers go beside its own method's row only (the paper's
+    SE beside ``se``, never beside a variant such as ``se_targets``); a paper row with no result of
+    its own is printed as "(no result yet)".
     """
     paper = get_domain(env_id).paper
-    beside = {m: m for m in methods if m in paper}
-    for m in methods:
-        fam = PAPER_PLACEMENT.get(m)
-        if fam in paper and fam not in beside.values():  # taken when the plain method has a row
-            beside[m] = fam
-    return beside
+    return {m: m for m in methods if m in paper}
 
 
 def _iqm_cell(r: dict[str, Any]) -> str:
@@ -252,30 +411,54 @@ def _iqm_cell(r: dict[str, Any]) -> str:
 
 
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
-    """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds)."""
+    """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds).
+
+    Rows are grouped under one heading each: the paper's setups (with a "(no result yet)" line
+    for a paper row we have no result of), then the variants, then the references. Fetch adds the
+    success at the paper's 0.02 m (``2cm (%)``, "-" for an evaluation that did not record it), the
+    taxi the routing policy and the paper's route metrics.
+    """
     paper = get_domain(env_id).paper
     extra = any("speedup" in r for r in rows)
     route = any("spl" in r for r in rows)
-    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13} {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
+    fetch = get_domain(env_id).agent == "sac_her"
+    taxi = get_domain(env_id).agent == "gnn_her"
+    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13}"
+    if fetch:
+        head += f" {'2cm (%)':>7}"
+    head += f" {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
+    if taxi:
+        head += f" {'policy':>8}"
     if extra:
         head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
     if route:
         head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
+    ours_width = len(head)
     head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
+    if route:
+        head += f" {'paper Dijk.':>11} {'paper ratio':>11} {'paper SPL':>9}"
     lines = [f"{env_id}: ours (left) vs the paper (right)", head, "-" * len(head)]
 
     def paper_cols(m: str) -> str:
         p = paper.get(m)
         if not p:
-            return f" | {'-':>11} {'-':>13} {'-':>9}"
-        return (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
-                f"{_num(p['norm_return'], '.2f'):>9}")
+            return f" | {'-':>11} {'-':>13} {'-':>9}" + (f" {'-':>11} {'-':>11} {'-':>9}" if route else "")
+        out = (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
+               f"{_num(p['norm_return'], '.2f'):>9}")
+        if route:
+            dm = p.get("dijkstra_match")
+            out += (f" {_num(None if dm is None else 100 * dm, '.1f'):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
+                    f" {_num(p.get('spl'), '.2f'):>9}")
+        return out
 
-    beside = paper_beside(env_id, [r["method"] for r in rows])
-    for r in rows:
-        line = (f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} "
-                f"{_pct(r['success_mean'], r['success_std']):>13} {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8}"
-                f" {r['n_seeds']:>5}")
+    def row_line(r: dict[str, Any]) -> str:
+        line = f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} {_pct(r['success_mean'], r['success_std']):>13}"
+        if fetch:
+            two = r.get("success_2cm")
+            line += f" {_num(None if two is None else 100 * two, '.1f'):>7}"
+        line += f" {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}"
+        if taxi:
+            line += f" {r.get('policy') or '-':>8}"
         if extra:
             to80 = r.get("steps_to_80pct")
             line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
@@ -284,12 +467,27 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
         if route:
             line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
                      f" {_num(r.get('spl'), '.3f'):>5}")
-        lines.append(line + paper_cols(beside.get(r["method"], "")))
-    for m in paper:
-        if m not in beside.values():
-            pad = (33 if extra else 0) + (28 if route else 0)
-            lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}" + " " * (pad + 21) + paper_cols(m))
+        return line + paper_cols(beside.get(r["method"], ""))
+
+    beside = paper_beside(env_id, [r["method"] for r in rows])
+    by_method = {r["method"]: r for r in rows}
+    for setting in SETTINGS:
+        methods = [r["method"] for r in rows if r.get("setting", setting_of(r["method"])) == setting]
+        if setting == "paper":  # the paper's rows we have no result of sit in the paper's order
+            methods += [m for m in paper if m not in beside.values() and m not in methods]
+            methods.sort(key=_rank)
+        if not methods:
+            continue
+        lines.append(f"-- {SETTING_HEADINGS[setting]} --")
+        for m in methods:
+            if m in by_method:
+                lines.append(row_line(by_method[m]))
+            else:
+                lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}".ljust(ours_width) + paper_cols(m))
     if rows:
         lines.append("IQM [95% CI]: interquartile mean of the seeds' success with a stratified bootstrap interval over "
                      "seeds (rliable); with under 4 seeds the IQM trims nothing and equals the mean.")
+    if fetch and rows:
+        lines.append("Success (%): the env's is_success (cube within 0.05 m of the goal at the last step); 2cm (%): "
+                     "within 0.02 m, the paper's threshold ('-': the evaluation did not record the final distance).")
     return "\n".join(lines)

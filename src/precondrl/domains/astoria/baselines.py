@@ -11,6 +11,10 @@
   ``max_steps`` moves (default: the number of nodes), and reports whether it arrived. Remaining
   ties are broken by slot order.
 * :func:`greedy_reference`: the issue's reference measurement (uniform node pairs, one leg each).
+* :func:`vin_reference_policy`: the value-iteration net (:class:`~precondrl.agents.gnn.GoalVIN`)
+  with no learning, as a reference for the GoalVIN variants: ``"untrained"`` keeps the move costs
+  of its initialisation, ``"lengths"`` sets them to the edge lengths (its backups are then
+  Bellman-Ford, and it drives Dijkstra's routes).
 
 :class:`GreedyPolicy` and :class:`ShortestPathPolicy` drive a :class:`TaxiRoutingEnv` from its
 observations (returning a move slot, which is also the SE navigation index), and
@@ -21,7 +25,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from functools import cache
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -30,6 +35,9 @@ from precondrl.domains.astoria.bn import target_node
 from precondrl.domains.astoria.data import StreetNetwork, Trip, sample_uniform_pairs
 from precondrl.domains.astoria.env import DELIVERED, DEST, IN_TAXI, PAX, TAXI
 from precondrl.domains.astoria.metrics import RoutingMetrics, summarize
+
+if TYPE_CHECKING:
+    from precondrl.agents.gnn import GoalVIN, QTablePolicy
 
 __all__ = [
     "EpisodeResult",
@@ -42,9 +50,12 @@ __all__ = [
     "greedy_route",
     "greedy_trip_route",
     "run_episode",
+    "vin_reference_policy",
 ]
 
 Fallback = Literal["closest", "least_visited"]
+VinCosts = Literal["untrained", "lengths"]
+VIN_COSTS = ("untrained", "lengths")
 
 
 @dataclass(frozen=True)
@@ -267,3 +278,68 @@ def run_episode(
         route=tuple(info["route"]),
         trip=info["trip"],
     )
+
+
+@cache
+def _edge_length_vin() -> type[GoalVIN]:
+    """:class:`GoalVIN` whose move costs are the edge lengths (defined on first use: torch is optional)."""
+    import torch
+
+    from precondrl.agents.gnn import GoalVIN, GraphTensors
+
+    class EdgeLengthVIN(GoalVIN):
+        """A :class:`GoalVIN` that costs every move its edge length (in ``cost_unit`` metres).
+
+        Nothing is learned: the max-plus backups over these costs are Bellman-Ford, so once they reach
+        their fixed point the values are minus the shortest-route lengths to the goal.
+        """
+
+        def move_costs(self, graph: GraphTensors) -> torch.Tensor:
+            return graph.cost
+
+    return EdgeLengthVIN
+
+
+def vin_reference_policy(
+    network: StreetNetwork,
+    costs: VinCosts = "lengths",
+    *,
+    seed: int = 0,
+    hidden: int = 32,
+    iterations: int = 80,
+    backup: str = "gather",
+    cost_unit: float = 100.0,
+) -> QTablePolicy:
+    """A :class:`~precondrl.agents.gnn.GoalVIN` that was never trained, as a greedy env policy.
+
+    ``policy(obs) -> move slot``, like :class:`ShortestPathPolicy` (drive it under SE). The net is
+    built exactly as :class:`~precondrl.agents.gnn.GNNHERTrainer` builds its online net for
+    ``arch="vin"`` (``torch.manual_seed(seed)``, then ``GoalVIN(hidden, iterations, backup=backup)``),
+    inside a forked torch RNG so the caller's stream is left alone.
+
+    Args:
+        network: the street network.
+        costs: ``"untrained"``: the move costs of that initialisation (the variant's starting point);
+            ``"lengths"``: every move costs its edge length (the net's cost model set to the truth, no
+            learning: Bellman-Ford, so it drives shortest routes once ``iterations`` covers the
+            longest one in moves, 57 on Astoria).
+        seed: the torch seed of the initialisation (a training run's ``seed``).
+        hidden, iterations, backup: GoalVIN's arguments (a run's ``hidden``, ``iterations``, ``vin_backup``).
+        cost_unit: metres per cost unit (a run's ``cost_unit``).
+
+    Raises:
+        ValueError: ``costs`` is neither ``"untrained"`` nor ``"lengths"``.
+        GNNConfigError: a bad ``hidden``, ``iterations``, ``backup`` or ``cost_unit``.
+    """
+    import torch
+
+    from precondrl.agents.gnn import GoalVIN, GraphTensors, QTablePolicy
+
+    if costs not in VIN_COSTS:
+        raise ValueError(f"costs must be 'untrained' or 'lengths', got {costs!r}")
+    cls = GoalVIN if costs == "untrained" else _edge_length_vin()
+    with torch.random.fork_rng():
+        torch.manual_seed(int(seed))
+        model = cls(hidden, iterations, backup=backup)
+    model.requires_grad_(False)
+    return QTablePolicy(model, GraphTensors(network, cost_unit=cost_unit))
