@@ -724,6 +724,7 @@ class GNNHERConfig:
     steps: int = 1_000_000
     hidden: int = 32
     arch: str = "mpnn"
+    embed: int = 32  # GoalMetricGNN: dimensions of each half of the node embedding
     iterations: int = 24
     vin_backup: str = "pyg"  # GoalVIN's backup: "pyg" (MessagePassing) or "gather" (same numbers, faster)
     grad_iterations: int = 0
@@ -764,8 +765,9 @@ class GNNHERConfig:
         """Raises: GNNConfigError: an out-of-range value."""
         if self.placement not in ("se", "sv", "sl"):
             raise GNNConfigError(f"placement must be 'se', 'sv' or 'sl', got {self.placement!r}")
-        if self.arch not in ("mpnn", "vin"):
-            raise GNNConfigError(f"arch must be 'mpnn' (GoalGNN) or 'vin' (GoalVIN), got {self.arch!r}")
+        if self.arch not in ("mpnn", "vin", "metric"):
+            raise GNNConfigError(f"arch must be 'mpnn' (GoalGNN), 'vin' (GoalVIN) or 'metric' (GoalMetricGNN), "
+                                 f"got {self.arch!r}")
         if self.vin_backup not in VIN_BACKUPS:
             raise GNNConfigError(f"vin_backup must be one of {VIN_BACKUPS}, got {self.vin_backup!r}")
         ints = ("steps", "hidden", "iterations", "n_envs", "horizon", "buffer_size", "train_every", "goals_per_batch", "target_every")
@@ -855,6 +857,10 @@ class GNNHERTrainer:
         c = self.config
         if c.arch == "vin":
             return GoalVIN(c.hidden, c.iterations, backup=c.vin_backup)
+        if c.arch == "metric":
+            from precondrl.agents.metric_gnn import GoalMetricGNN
+
+            return GoalMetricGNN(c.hidden, c.iterations, c.embed)
         return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 
     # ------------------------------------------------------------------ envs

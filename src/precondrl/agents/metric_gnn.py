@@ -1,0 +1,155 @@
+"""A message-passing GNN whose goal-conditioned values are a learned quasimetric between node embeddings.
+
+:class:`GoalMetricGNN` (``arch="metric"``) is the taxi's learned GNN policy:
+
+* **Inputs** (listed in :data:`INPUTS`; geometry and degrees only): per node its normalised
+  planar position, in/out degree and mean out-edge length; per move its length and heading. Nothing
+  encodes a route, a hop count or a distance to a goal, and nothing depends on the goal.
+* **Message passing** (weight-tied rounds, gated update): ``h_0 = MLP(node features)``; each of
+  ``iterations`` rounds sends ``m(n <- u) = MLP([h_u, h_n, e_nu])`` along every move, in both
+  directions (from out-neighbours and from in-neighbours, two message functions), aggregates each
+  direction by max and mean, and updates ``h_n <- GRU(agg_n, h_n)``.
+* **Readout**: an embedding ``phi(n) = (a(n), s(n))`` and a quasimetric over embeddings (a
+  metric residual network, Liu et al. 2022):
+  ``d(n, g) = scale * (max_i relu(a_i(n) - a_i(g)) + ||s(n) - s(g)||)``, so ``d(g, g) = 0`` and
+  ``d`` obeys the triangle inequality without being symmetric (one-way streets). The values are
+  ``V(n | g) = -d(n, g)``, and ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` (the afterstate form of
+  :class:`~precondrl.agents.gnn.GoalValueNet`: ``c`` is the move's own reward, the env's, never a
+  sum over a route).
+
+What is learned is the embedding (and through it the values), by TD with HER alone: there is no
+Bellman backup, fixed point or planner inside the network, and no loss on the edge lengths. The
+embeddings do not depend on the goal, so one forward over the graph values every (node, goal)
+pair: a goal's value map is a comparison of embeddings, not a search.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from precondrl.agents.gnn import GNNConfigError, GoalValueNet, GraphTensors
+
+__all__ = ["INPUTS", "GoalMetricGNN"]
+
+INPUTS = {
+    "node": ("x_norm", "y_norm", "out_degree", "in_degree", "mean_out_length"),
+    "edge": ("length", "heading_x", "heading_y"),
+}
+"""Every input :class:`GoalMetricGNN` reads (``GraphTensors.static`` columns, then per move); tests pin it."""
+
+
+class _Reverse:
+    """The in-neighbour table of a graph: ``(N, R)`` sources of the moves into each node, padded."""
+
+    def __init__(self, graph: GraphTensors) -> None:
+        src, slot = graph.move_src, graph.move_slot
+        dst = graph.nbr[src, slot]
+        n = graph.n_nodes
+        indeg = torch.bincount(dst, minlength=n)
+        r = int(indeg.max()) if indeg.numel() else 1
+        order = torch.argsort(dst, stable=True)
+        dst_sorted = dst[order]
+        start = torch.cumsum(indeg, 0) - indeg
+        rank = torch.arange(dst.numel()) - start[dst_sorted]
+        self.src = torch.arange(n)[:, None].repeat(1, r)  # padded with the node itself
+        self.slot = torch.zeros(n, r, dtype=torch.long)
+        self.mask = torch.zeros(n, r, dtype=torch.bool)
+        self.src[dst_sorted, rank] = src[order]
+        self.slot[dst_sorted, rank] = slot[order]
+        self.mask[dst_sorted, rank] = True
+
+
+class GoalMetricGNN(GoalValueNet):
+    """Goal-independent message passing and a quasimetric readout (see the module docstring).
+
+    Args:
+        hidden: width of the node states.
+        iterations: weight-tied message-passing rounds.
+        embed: dimensions of each half of the embedding (asymmetric ``a`` and symmetric ``s``).
+
+    Raises:
+        GNNConfigError: a size < 1.
+
+    Example:
+        >>> from precondrl.domains.astoria import load_network  # doctest: +SKIP
+        >>> g = GraphTensors(load_network("astoria-zone7"))  # doctest: +SKIP
+        >>> GoalMetricGNN().node_values(g, [0, 5]).shape  # doctest: +SKIP
+        torch.Size([2, 179])
+    """
+
+    def __init__(self, hidden: int = 64, iterations: int = 8, embed: int = 32) -> None:
+        super().__init__()
+        if min(int(hidden), int(iterations), int(embed)) < 1:
+            raise GNNConfigError(f"hidden, iterations and embed must be >= 1, got {hidden!r}, {iterations!r}, {embed!r}")
+        self.hidden, self.iterations, self.embed = int(hidden), int(iterations), int(embed)
+        h = self.hidden
+        n_node, n_edge = len(INPUTS["node"]), len(INPUTS["edge"])
+        self.enc = nn.Sequential(nn.Linear(n_node, h), nn.ReLU(), nn.Linear(h, h))
+        self.nodes_lin = nn.Linear(h, 4 * h)  # [A_out h_u | B_out h_n | A_in h_u | B_in h_n] in one matmul
+        self.edge_out = nn.Linear(n_edge, h)
+        self.edge_in = nn.Linear(n_edge, h)
+        self.agg = nn.Linear(4 * h, h)
+        self.gru = nn.GRUCell(h, h)
+        self.out = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 2 * self.embed))
+        nn.init.zeros_(self.out[-1].weight)  # the embedding starts at the position term below
+        nn.init.zeros_(self.out[-1].bias)
+        # a learned linear map of the node's position into the symmetric half, initialised so that the
+        # untrained d is the straight-line distance (a positional encoding, not a distance input)
+        self.pos = nn.Linear(2, self.embed, bias=False)
+        with torch.no_grad():
+            self.pos.weight.zero_()
+            self.pos.weight[0, 0] = self.pos.weight[1, 1] = 1.0
+        self.forward_count = 0
+        self._reverse: dict[int, _Reverse] = {}
+
+    # -- embedding
+    def _edge_features(self, graph: GraphTensors) -> torch.Tensor:
+        """``(N, D, 3)`` per move: length (cost units) and heading."""
+        return torch.cat([graph.cost[..., None], graph.heading], dim=-1)
+
+    @staticmethod
+    def _aggregate(a_other: torch.Tensor, b_self: torch.Tensor, other: torch.Tensor, e: torch.Tensor,
+                   mask: torch.Tensor) -> torch.Tensor:
+        """Max and mean of the messages ``relu(A h_u + B h_n + E e_nu)`` over the valid slots of each node.
+
+        ``e`` is already ``E e_nu`` with padded slots at a large negative bias, so their messages are 0:
+        neutral for the max (messages are >= 0) and left out of the mean by the count.
+        """
+        m = torch.relu(a_other[other] + b_self[:, None, :] + e)
+        deg = mask.sum(dim=1, keepdim=True).clamp(min=1)
+        return torch.cat([m.amax(dim=1), m.sum(dim=1) / deg], dim=-1)
+
+    def embeddings(self, graph: GraphTensors) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(a, s)``, each ``(N, embed)``: the asymmetric and symmetric halves of every node's embedding."""
+        rev = self._reverse.get(id(graph))
+        if rev is None:
+            rev = self._reverse[id(graph)] = _Reverse(graph)
+        feat = self._edge_features(graph)
+        e_out = self.edge_out(feat) + (~graph.mask)[..., None].float() * -1e4
+        e_in = self.edge_in(feat[rev.src, rev.slot]) + (~rev.mask)[..., None].float() * -1e4
+        h = self.enc(graph.static)
+        hd = self.hidden
+        for _ in range(self.iterations):
+            ab = self.nodes_lin(h)
+            agg = torch.cat([self._aggregate(ab[:, :hd], ab[:, hd : 2 * hd], graph.nbr, e_out, graph.mask),
+                             self._aggregate(ab[:, 2 * hd : 3 * hd], ab[:, 3 * hd :], rev.src, e_in, rev.mask)], dim=-1)
+            h = self.gru(torch.relu(self.agg(agg)), h)
+        phi = self.out(h)
+        return phi[:, : self.embed], phi[:, self.embed :] + self.pos(graph.static[:, :2])
+
+    # -- values
+    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
+        """``(B, N)`` ``V(n | g) = -d(n, g)`` in cost units (exactly 0 at the goal)."""
+        g = graph.check_goals(goals)
+        self.forward_count += g.numel()
+        a, s = self.embeddings(graph)
+        asym = torch.relu(a[None, :, :] - a[g][:, None, :]).amax(dim=-1)
+        diff = s[None, :, :] - s[g][:, None, :]
+        sym = torch.sqrt((diff * diff).sum(dim=-1) + 1e-8) - 1e-4  # smooth at 0, exactly 0 at n = g
+        scale = graph.span_km / graph.km_per_unit  # embedding units ~ the graph's span
+        at_goal = torch.zeros(g.numel(), graph.n_nodes, dtype=torch.bool)
+        at_goal[torch.arange(g.numel()), g] = True
+        return (-(scale * (asym + sym))).masked_fill(at_goal, 0.0)

@@ -1,0 +1,139 @@
+"""GoalMetricGNN: a learned message-passing net with a quasimetric readout, no planner inside (fast)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("networkx")
+
+from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GraphTensors, QTablePolicy  # noqa: E402
+from precondrl.agents.metric_gnn import INPUTS, GoalMetricGNN  # noqa: E402
+from precondrl.domains.astoria import load_network, make_eval_trips  # noqa: E402
+from precondrl.domains.astoria.experiment import evaluate_policy  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.set_num_threads(1)
+    return load_network("astoria-zone7")
+
+
+@pytest.fixture(scope="module")
+def graph(net):
+    return GraphTensors(net)
+
+
+def _trained_like(model: GoalMetricGNN) -> GoalMetricGNN:
+    """Give the (zero-initialised) embedding head random weights, as training would."""
+    with torch.no_grad():
+        for p in model.out[-1].parameters():
+            p.normal_(0.0, 0.3)
+    return model
+
+
+class _Recording:
+    """A GraphTensors stand-in that records which attributes the model reads."""
+
+    def __init__(self, graph: GraphTensors) -> None:
+        self._graph, self.read = graph, set()
+
+    def __getattr__(self, name: str) -> Any:
+        self.read.add(name)
+        return getattr(self._graph, name)
+
+
+def test_reads_only_its_listed_inputs(graph):
+    torch.manual_seed(0)
+    model = GoalMetricGNN(hidden=8, iterations=2, embed=4)
+    rec = _Recording(graph)
+    model.node_values(rec, [0, 3])  # type: ignore[arg-type]
+    # geometry, degrees and the move table; no route, hop count or distance to a goal
+    assert rec.read <= {"static", "cost", "heading", "nbr", "mask", "move_src", "move_slot", "n_nodes", "n_slots",
+                        "span_km", "km_per_unit", "check_goals"}, rec.read
+    assert "line_units" not in rec.read and "pos_km" not in rec.read
+    assert graph.static.shape[1] == len(INPUTS["node"])
+    assert model._edge_features(graph).shape[-1] == len(INPUTS["edge"])
+
+
+def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(graph):
+    torch.manual_seed(1)
+    model = _trained_like(GoalMetricGNN(hidden=16, iterations=3, embed=8))
+    goals = torch.arange(graph.n_nodes)
+    with torch.no_grad():
+        v = model.node_values(graph, goals)  # (G, N): V(n | g) = -d(n, g)
+        d = -v.T  # d[n, g]
+    assert torch.all(d >= 0) and torch.all(torch.diagonal(d) == 0)
+    # the triangle inequality d(x, z) <= d(x, y) + d(y, z) for every y (up to float rounding)
+    x, z = 5, 17
+    assert torch.all(d[x, z] <= d[x, :] + d[:, z] + 1e-3)
+    assert not torch.allclose(d, d.T)  # asymmetric: one-way streets are representable
+    # one goal's values do not change when other goals share the batch
+    with torch.no_grad():
+        alone = model.node_values(graph, [7])
+    assert torch.allclose(alone[0], v[7], atol=1e-5)
+
+
+def test_every_parameter_gets_a_gradient(graph):
+    torch.manual_seed(2)
+    model = _trained_like(GoalMetricGNN(hidden=8, iterations=2, embed=4))
+    model.q_values(graph, [0, 9]).masked_fill(~graph.mask[None], 0.0).sum().backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and torch.any(p.grad != 0), name
+
+
+def test_untrained_it_does_not_route(net, graph):
+    """Unlike GoalVIN (whose untrained backups already route by hop count), nothing in it plans: untrained,
+    its values are minus the straight-line distance, and greedy moves on them get stuck on most trips."""
+    torch.manual_seed(3)
+    trainer = GNNHERTrainer(GNNHERConfig(graph="astoria-zone7", arch="metric", hidden=16, iterations=4, embed=8,
+                                         n_envs=2, steps=100))
+    trips = make_eval_trips(net, trainer.split, 40, seed=1)
+    row = evaluate_policy(net, QTablePolicy(trainer.model, graph), trips, placement="se")
+    assert row["success_rate"] < 0.6, row
+
+
+def test_bad_sizes_raise():
+    with pytest.raises(GNNConfigError, match="embed"):
+        GoalMetricGNN(embed=0)
+    with pytest.raises(GNNConfigError, match="arch"):
+        GNNHERConfig(arch="planner").validate()
+
+
+def _distances(graph: GraphTensors, goals: list[int]) -> np.ndarray:
+    """Shortest-route costs to each goal (Bellman-Ford on the move table): the test's oracle, never the net's input."""
+    nbr, cost, mask = graph.nbr.numpy(), graph.cost.numpy(), graph.mask.numpy()
+    out = []
+    for g in goals:
+        d = np.full(graph.n_nodes, np.inf)
+        d[g] = 0.0
+        for _ in range(graph.n_nodes):
+            nd = np.where(mask, cost + d[nbr], np.inf).min(axis=1)
+            nd[g] = 0.0
+            if np.array_equal(nd, d):
+                break
+            d = nd
+        out.append(d)
+    return np.stack(out)
+
+
+def test_tiny_training_moves_the_values_towards_the_route_costs(net):
+    torch.manual_seed(4)
+    cfg = GNNHERConfig(graph="astoria-zone7", arch="metric", hidden=16, iterations=4, embed=8, steps=4000, n_envs=4,
+                       learning_starts=300, train_every=32, goals_per_batch=16, sweep=True, buffer_size=20_000,
+                       target_every=10, log_every=1000, checkpoint_every=100_000)
+    tr = GNNHERTrainer(cfg)
+    goals = [int(g) for g in np.flatnonzero(tr.goal_pool)[:20]]
+    truth = _distances(tr.graph, goals)
+
+    def error() -> float:
+        with torch.no_grad():
+            return float(np.abs(-tr.model.node_values(tr.graph, goals).numpy() - truth).mean())
+
+    before = error()
+    tr.train()
+    after = error()
+    assert after < 0.8 * before, (before, after)
