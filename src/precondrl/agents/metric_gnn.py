@@ -93,9 +93,10 @@ class GoalMetricGNN(GoalValueNet):
         self.edge_in = nn.Linear(n_edge, h)
         self.agg = nn.Linear(4 * h, h)
         self.gru = nn.GRUCell(h, h)
-        self.out = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 2 * self.embed))
-        nn.init.zeros_(self.out[-1].weight)  # the embedding starts at the position term below
-        nn.init.zeros_(self.out[-1].bias)
+        last = nn.Linear(h, 2 * self.embed)
+        nn.init.zeros_(last.weight)  # the embedding starts at the position term below
+        nn.init.zeros_(last.bias)
+        self.out = nn.Sequential(nn.Linear(h, h), nn.ReLU(), last)
         # a learned linear map of the node's position into the symmetric half, initialised so that the
         # untrained d is the straight-line distance (a positional encoding, not a distance input)
         self.pos = nn.Linear(2, self.embed, bias=False)
