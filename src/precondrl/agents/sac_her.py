@@ -60,7 +60,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import gymnasium as gym
 import numpy as np
@@ -79,47 +79,104 @@ __all__ = ["ACTION_LOG", "ExecutedActionMixin", "ExecutedActionSAC", "PolicyAver
            "SACHERAgent", "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
 
 
+SACBackend = Literal["sb3", "sbx"]
+"""Which implementation runs the algorithm: stable-baselines3 (torch) or sbx-rl (SB3's API on JAX)."""
+SACAlgo = Literal["sac", "tqc"]
+"""The off-policy algorithm: SAC, or TQC (SAC with truncated quantile critics)."""
+HERPriority = Literal["uniform", "energy", "energy_rank"]
+"""How HER picks the episodes it replays: uniformly, or by trajectory energy (EBP) or its rank."""
+
+
 @dataclass
 class SACHERConfig:
-    """Shared SAC+HER hyper-parameters (documented beside the results)."""
+    """Shared SAC+HER hyper-parameters (all saved to the run's ``config.json``).
+
+    Step counts are env steps summed over the ``n_envs`` envs (SB3's ``num_timesteps``) unless a
+    field says otherwise.
+    """
 
     total_steps: int = 300_000
+    """Training length in env steps (>= 1); also caps the replay's allocation (``min(buffer_size, total_steps)``)."""
     net_arch: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the actor and of each critic (each >= 1); ``--set net_arch=[512,512,512]``."""
     batch_size: int = 256
+    """Transitions per gradient step (>= 1)."""
     learning_rate: float = 1e-3
+    """Adam learning rate of the actor, the critics and the entropy coefficient (> 0)."""
     gamma: float = 0.95
+    """Discount factor, in [0, 1)."""
     tau: float = 0.05
+    """Polyak coefficient of the target critics per gradient step, in (0, 1] (1: hard copy)."""
     buffer_size: int = 1_000_000
+    """Replay capacity in transitions (>= 1; capped at ``total_steps``)."""
     learning_starts: int = 1_000
+    """Env steps of uniformly random actions before the first gradient step (>= 0)."""
     train_freq: int = 1
+    """Vector-env steps (each steps all ``n_envs`` envs) between training phases (>= 1)."""
     gradient_steps: int = 1
+    """Gradient steps per training phase (>= 1); with ``backend="sbx"`` they run as one jitted call."""
     n_sampled_goal: int = 4
-    ent_coef: str = "auto"
+    """HER ``future`` relabelling: virtual goals per real one (>= 0), so a sampled transition's goal is
+    relabelled with probability ``n / (n + 1)``."""
+    ent_coef: str | float = "auto"
+    """Entropy coefficient: ``"auto"`` learns it (from 1.0) towards the target entropy ``-dim(action)``,
+    ``"auto_X"`` learns it from ``X``, a number > 0 fixes it (``--set ent_coef=0.1``)."""
     n_envs: int = 1
+    """Envs stepped in turn in this process (SB3 ``DummyVecEnv``, >= 1); SL needs 1 (one P_psi per env)."""
     eval_every: int = 10_000
+    """Env steps between evaluations, each a row of ``metrics.jsonl`` (>= 1)."""
     eval_episodes: int = 100
-    torch_threads: int = 1  # also XLA's thread count for backend="sbx"
+    """Fresh seeded episodes per evaluation; success is ``is_success`` at each one's final step (>= 1)."""
+    torch_threads: int = 1
+    """torch's thread count (>= 1); with ``backend="sbx"`` and 1, XLA is kept to one thread too (unless
+    ``XLA_FLAGS`` is set)."""
     checkpoint_every: int = 20_000
+    """Env steps between checkpoints (model, replay buffer, action log; >= 1; only with a run directory, and
+    the end of training always writes one)."""
     seed: int = 0
-    backend: str = "sb3"  # "sb3" (torch) or "sbx" (JAX, the sbx-rl package)
-    normalize_obs: bool = False  # running mean/std of observation and goals (VecNormalize, clip 5)
-    random_eps: float = 0.0  # probability of a uniformly random action per env step (HER baselines: 0.3)
-    random_hold: int = 1  # a random action is held for 1..random_hold steps (uniform; 1: a fresh draw per step)
-    policy_ema: float = 0.0  # evaluate a Polyak average of the actor, this decay per gradient step (0: off)
-    critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critics (against Q divergence)
-    algo: str = "sac"  # "sac", or "tqc": SAC with truncated quantile critics (Kuznetsov et al. 2020; the zoo's Fetch agent)
-    her_priority: str = "uniform"  # "uniform" (HER); "energy" / "energy_rank": replayed by trajectory energy / its rank (EBP)
-    energy_clip: float = 0.5  # EBP's cap on one transition's energy gain (its Fetch value)
+    """Seeds the algorithm (weights, sampling), the training envs (``seed * 10000`` on), the random-action
+    stream and EBP's episode sampling."""
+    backend: SACBackend = "sb3"
+    """``"sb3"``: stable-baselines3 on torch; ``"sbx"``: the same algorithm, buffer and hooks from sbx-rl on JAX."""
+    normalize_obs: bool = False
+    """Normalise observations and goals by running mean/std (SB3 ``VecNormalize``, clipped at 5); the buffer
+    keeps raw observations and evaluation uses the frozen statistics."""
+    random_eps: float = 0.0
+    """Probability in [0, 1] per env step of replacing the policy's action by a uniform one in the action box
+    (the buffer stores the random action; 0: off)."""
+    random_hold: int = 1
+    """A random action, once drawn, is held for a uniform 1..``random_hold`` env steps (>= 1; 1: a fresh draw
+    per step); a hold ends with its episode."""
+    policy_ema: float = 0.0
+    """Decay in [0, 1) per gradient step of a Polyak average of the actor's weights that evaluation and
+    ``act`` use (0: off); training and exploration are unchanged."""
+    critic_layer_norm: bool = False
+    """A LayerNorm after each hidden layer of the critics, before its activation (against Q divergence);
+    ``algo="tqc"`` needs ``backend="sbx"`` for it."""
+    algo: SACAlgo = "sac"
+    """``"sac"``, or ``"tqc"``: SAC with truncated quantile critics (Kuznetsov et al. 2020; sbx's, or
+    sb3-contrib's on ``backend="sb3"``) behind the same hooks, buffer and schedule."""
+    her_priority: HERPriority = "uniform"
+    """Episode replay of HER: ``"uniform"``; ``"energy"``: in proportion to the object's trajectory energy
+    (EBP, :mod:`precondrl.agents.her_energy`); ``"energy_rank"``: in proportion to its rank."""
+    energy_clip: float = 0.5
+    """EBP's cap (> 0) on one transition's energy increase; used only when ``her_priority`` is not ``"uniform"``."""
 
     def __post_init__(self) -> None:
-        if self.backend not in ("sb3", "sbx"):
+        """Check the string options and ranges.
+
+        Raises:
+            ValueError: an unknown ``backend``, ``algo`` or ``her_priority`` (the message names the options), an
+                option pair that does not combine, or an out-of-range ``random_eps``, ``random_hold`` or ``policy_ema``.
+        """
+        if self.backend not in get_args(SACBackend):
             raise ValueError(f"backend must be 'sb3' or 'sbx', got {self.backend!r}")
-        if self.algo not in ("sac", "tqc"):
+        if self.algo not in get_args(SACAlgo):
             raise ValueError(f"algo must be 'sac' or 'tqc', got {self.algo!r}")
         if self.algo == "tqc" and self.backend == "sb3" and self.critic_layer_norm:
             raise ValueError("critic_layer_norm with algo='tqc' needs backend='sbx' (sb3-contrib's TQC critic has no "
                              "LayerNorm option); set backend='sbx' or critic_layer_norm=false")
-        if self.her_priority not in ("uniform", "energy", "energy_rank"):
+        if self.her_priority not in get_args(HERPriority):
             raise ValueError(f"her_priority must be 'uniform', 'energy' or 'energy_rank', got {self.her_priority!r}")
         if not 0.0 <= self.random_eps <= 1.0:
             raise ValueError(f"random_eps is a probability in [0, 1], got {self.random_eps!r}")

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer
+from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GNNPlacement
 from precondrl.domains.astoria.baselines import GreedyPolicy, ShortestPathPolicy, run_episode
 from precondrl.domains.astoria.data import Trip, make_eval_trips
 from precondrl.domains.astoria.metrics import summarize
@@ -134,7 +134,7 @@ def reference_rows(network: Any, trips: Sequence[Trip], *, horizon: int = 200) -
 
 
 def run_experiment(
-    placement: str = "se",
+    placement: GNNPlacement = "se",
     *,
     graph: str = "astoria",
     seed: int = 0,
