@@ -24,6 +24,11 @@ Architecture (a recurrent, shared-weight message-passing net over the reversed s
   ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` with ``c`` the edge length in ``cost_unit`` metres;
   invalid slots are ``-inf``.
 
+``arch="metric"`` swaps in :class:`~precondrl.agents.metric_gnn.GoalMetricGNN`, the taxi's paper rows: the
+same kind of learned message passing, but goal-independent node embeddings and a learned quasimetric between
+them as the value, initialised at the straight-line distance between the nodes' positions (inputs: positions,
+degrees, move lengths and headings; no distance to the goal, no route).
+
 ``arch="vin"`` swaps in :class:`GoalVIN`, a value-iteration graph network (GVIN): the same inputs,
 but the propagation is a built-in max-plus Bellman backup over a learned move-cost model, so what it
 learns is the cost of a move, not the routing algorithm (see its docstring). ``cost_loss`` > 0 adds a

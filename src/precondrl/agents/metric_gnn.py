@@ -12,7 +12,10 @@
 * **Readout**: an embedding ``phi(n) = (a(n), s(n))`` and a quasimetric over embeddings (a
   metric residual network, Liu et al. 2022):
   ``d(n, g) = scale * (max_i relu(a_i(n) - a_i(g)) + ||s(n) - s(g)||)``, so ``d(g, g) = 0`` and
-  ``d`` obeys the triangle inequality without being symmetric (one-way streets). The values are
+  ``d`` obeys the triangle inequality without being symmetric (one-way streets). ``s(n)`` adds a
+  learned linear map of the node's position, initialised (with the GNN's output layer at zero) so that
+  the untrained ``d`` is the straight-line distance: greedy moves on it are the memoryless geometric
+  walker, which gets stuck on most trips (``vin_untrained``'s counterpart; a test pins it). The values are
   ``V(n | g) = -d(n, g)``, and ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` (the afterstate form of
   :class:`~precondrl.agents.gnn.GoalValueNet`: ``c`` is the move's own reward, the env's, never a
   sum over a route).
