@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("networkx")
 
 from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GraphTensors, QTablePolicy  # noqa: E402
-from precondrl.agents.metric_gnn import INPUTS, GoalMetricGNN  # noqa: E402
+from precondrl.agents.metric_gnn import INPUTS, GoalMetricGNN, GoalRefinedMetricGNN  # noqa: E402
 from precondrl.domains.astoria import load_network, make_eval_trips  # noqa: E402
 from precondrl.domains.astoria.experiment import evaluate_policy  # noqa: E402
 
@@ -57,6 +57,26 @@ def test_reads_only_its_listed_inputs(graph):
     assert "line_units" not in rec.read and "pos_km" not in rec.read
     assert graph.static.shape[1] == len(INPUTS["node"])
     assert model._edge_features(graph).shape[-1] == len(INPUTS["edge"])
+
+
+def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(graph):
+    torch.manual_seed(5)
+    refined = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=3)
+    base = GoalMetricGNN(hidden=8, iterations=2, embed=4)
+    base.load_state_dict({k: v for k, v in refined.state_dict().items() if not k.startswith("z_")})
+    rec = _Recording(graph)
+    v = refined.node_values(rec, [0, 3])  # type: ignore[arg-type]
+    assert "line_units" not in rec.read and "pos_km" not in rec.read
+    assert torch.allclose(v, base.node_values(graph, [0, 3]))  # the correction starts at zero
+    assert torch.all(v[[0, 1], [0, 3]] == 0)
+    _trained_like(refined)
+    with torch.no_grad():
+        refined.z_out.weight.normal_(0.0, 0.3)
+    refined.q_values(graph, [0, 9]).masked_fill(~graph.mask[None], 0.0).sum().backward()
+    for name, p in refined.named_parameters():
+        assert p.grad is not None and torch.any(p.grad != 0), name
+    with pytest.raises(GNNConfigError, match="refine"):
+        GoalRefinedMetricGNN(refine=0)
 
 
 def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(graph):

@@ -755,6 +755,9 @@ class GNNHERConfig:
     (:class:`~precondrl.agents.metric_gnn.GoalMetricGNN`, a learned quasimetric between node embeddings)."""
     embed: int = 32
     """``arch="metric"`` only: dimensions of each half (asymmetric and symmetric) of the node embedding (>= 1)."""
+    refine: int = 0
+    """``arch="metric"`` only: goal-conditioned refinement rounds on top of the quasimetric (0: none,
+    :class:`~precondrl.agents.metric_gnn.GoalMetricGNN`; > 0: :class:`~precondrl.agents.metric_gnn.GoalRefinedMetricGNN`)."""
     iterations: int = 24
     """Propagation steps per forward (>= 1): shared-layer applications of ``mpnn`` (its receptive field in
     hops), Bellman backups of ``vin`` (it stops earlier at the exact fixed point), message-passing rounds of
@@ -942,8 +945,10 @@ class GNNHERTrainer:
         if c.arch == "vin":
             return GoalVIN(c.hidden, c.iterations, backup=c.vin_backup)
         if c.arch == "metric":
-            from precondrl.agents.metric_gnn import GoalMetricGNN
+            from precondrl.agents.metric_gnn import GoalMetricGNN, GoalRefinedMetricGNN
 
+            if c.refine:
+                return GoalRefinedMetricGNN(c.hidden, c.iterations, c.embed, c.refine)
             return GoalMetricGNN(c.hidden, c.iterations, c.embed)
         return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 

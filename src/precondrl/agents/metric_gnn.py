@@ -35,7 +35,7 @@ from torch import nn
 
 from precondrl.agents.gnn import GNNConfigError, GoalValueNet, GraphTensors
 
-__all__ = ["INPUTS", "GoalMetricGNN"]
+__all__ = ["INPUTS", "GoalMetricGNN", "GoalRefinedMetricGNN"]
 
 INPUTS = {
     "node": ("x_norm", "y_norm", "out_degree", "in_degree", "mean_out_length"),
@@ -122,7 +122,9 @@ class GoalMetricGNN(GoalValueNet):
         ``e`` is already ``E e_nu`` with padded slots at a large negative bias, so their messages are 0:
         neutral for the max (messages are >= 0) and left out of the mean by the count.
         """
-        m = torch.relu(a_other[other] + b_self[:, None, :] + e)
+        # index_select, not a[other]: its backward is an index_add (advanced indexing's is a slow index_put)
+        gathered = a_other.index_select(0, other.reshape(-1)).view(*other.shape, -1)
+        m = torch.relu(gathered + b_self[:, None, :] + e)
         deg = mask.sum(dim=1, keepdim=True).clamp(min=1)
         return torch.cat([m.amax(dim=1), m.sum(dim=1) / deg], dim=-1)
 
@@ -141,6 +143,7 @@ class GoalMetricGNN(GoalValueNet):
             agg = torch.cat([self._aggregate(ab[:, :hd], ab[:, hd : 2 * hd], graph.nbr, e_out, graph.mask),
                              self._aggregate(ab[:, 2 * hd : 3 * hd], ab[:, 3 * hd :], rev.src, e_in, rev.mask)], dim=-1)
             h = self.gru(torch.relu(self.agg(agg)), h)
+        self._last_h = h
         phi = self.out(h)
         return phi[:, : self.embed], phi[:, self.embed :] + self.pos(graph.static[:, :2])
 
@@ -149,6 +152,9 @@ class GoalMetricGNN(GoalValueNet):
         """``(B, N)`` ``V(n | g) = -d(n, g)`` in cost units (exactly 0 at the goal)."""
         g = graph.check_goals(goals)
         self.forward_count += g.numel()
+        return self._metric_values(graph, g)
+
+    def _metric_values(self, graph: GraphTensors, g: torch.Tensor) -> torch.Tensor:
         a, s = self.embeddings(graph)
         asym = torch.relu(a[None, :, :] - a[g][:, None, :]).amax(dim=-1)
         diff = s[None, :, :] - s[g][:, None, :]
@@ -157,3 +163,64 @@ class GoalMetricGNN(GoalValueNet):
         at_goal = torch.zeros(g.numel(), graph.n_nodes, dtype=torch.bool)
         at_goal[torch.arange(g.numel()), g] = True
         return (-(scale * (asym + sym))).masked_fill(at_goal, 0.0)
+
+
+class GoalRefinedMetricGNN(GoalMetricGNN):
+    """:class:`GoalMetricGNN`'s quasimetric, refined per goal by goal-conditioned message passing.
+
+    A global embedding cannot place every node to within the length of one move, and a greedy move on
+    values that err by more than that can cycle. Here each goal's values ``V_0 = -d`` seed a second,
+    goal-conditioned message passing over the street graph (``refine`` weight-tied rounds, messages
+    from each node's out-neighbours along its moves, max and mean aggregation, a residual update with
+    LayerNorm) whose readout corrects them: ``V(n | g) = V_0(n | g) - r(z_n)``, ``V(g | g) = 0``. Its
+    inputs per node are ``V_0`` (scaled), a goal indicator and the goal-independent node state; per
+    move the move's features and the base values' one-move residual ``-c(n, k) + V_0(m) - V_0(n)``
+    (the afterstate form of ``V_0``, one move: no route is summed). The correction starts at zero, so
+    the untrained net is :class:`GoalMetricGNN`'s.
+
+    Args:
+        hidden, iterations, embed: as :class:`GoalMetricGNN`.
+        refine: goal-conditioned rounds (the refinement's reach in moves).
+
+    Raises:
+        GNNConfigError: a size < 1.
+    """
+
+    def __init__(self, hidden: int = 32, iterations: int = 6, embed: int = 16, refine: int = 8) -> None:
+        super().__init__(hidden, iterations, embed)
+        if int(refine) < 1:
+            raise GNNConfigError(f"refine must be >= 1, got {refine!r}")
+        self.refine = int(refine)
+        h = self.hidden
+        self.z_enc = nn.Linear(2, h)
+        self.z_h = nn.Linear(h, h, bias=False)
+        self.z_nodes = nn.Linear(h, 2 * h)  # [A z_m | C z_n] in one matmul
+        self.z_edge = nn.Linear(len(INPUTS["edge"]) + 1, h)
+        self.z_upd = nn.Sequential(nn.Linear(3 * h, h), nn.ReLU(), nn.Linear(h, h))
+        self.z_norm = nn.LayerNorm(h)
+        self.z_out = nn.Linear(h, 1)
+        nn.init.zeros_(self.z_out.weight)
+        nn.init.zeros_(self.z_out.bias)
+
+    def node_values(self, graph: GraphTensors, goals: Any) -> torch.Tensor:
+        """``(B, N)`` refined values in cost units (exactly 0 at the goal)."""
+        g = graph.check_goals(goals)
+        self.forward_count += g.numel()
+        v0 = self._metric_values(graph, g)  # (B, N); also leaves the node states in self._last_h
+        b, n, h = g.numel(), graph.n_nodes, self.hidden
+        scale = graph.span_km / graph.km_per_unit
+        at_goal = torch.zeros(b, n)
+        at_goal[torch.arange(b), g] = 1.0
+        z = torch.relu(self.z_enc(torch.stack([v0 / scale, at_goal], dim=-1)) + self.z_h(self._last_h)[None])
+        residual = (-graph.cost[None] + v0[:, graph.nbr] - v0[..., None]).clamp(-5.0, 5.0)  # (B, N, D)
+        feat = torch.cat([self._edge_features(graph)[None].expand(b, -1, -1, -1), residual[..., None]], dim=-1)
+        e = self.z_edge(feat) + (~graph.mask)[None, ..., None].float() * -1e4
+        deg = graph.mask.sum(dim=1).clamp(min=1)[None, :, None].float()
+        flat = graph.nbr.reshape(-1)
+        for _ in range(self.refine):
+            ac = self.z_nodes(z)
+            near = ac[..., :h].index_select(1, flat).view(b, n, -1, h)  # (B, N, D, H): each move's end node
+            m = torch.relu(near + ac[..., None, h:] + e)
+            z = self.z_norm(z + self.z_upd(torch.cat([z, m.amax(dim=2), m.sum(dim=2) / deg], dim=-1)))
+        v = v0 - self.z_out(z).squeeze(-1)
+        return v.masked_fill(at_goal.bool(), 0.0)
