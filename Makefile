@@ -10,7 +10,7 @@ $(BIN)/python:
 	$(BIN)/pip install -q --upgrade pip
 	# the CPU build of torch lies on this disk; plain `torch` would pull a multi-GB CUDA build
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e ".[train,plot,dev,fetch,graph,fast,stats]"
+	$(BIN)/pip install -q -e ".[train,plot,dev,fetch,graph,fast,stats,ray]"
 
 venv: $(BIN)/python
 

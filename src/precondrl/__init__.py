@@ -24,6 +24,7 @@ from precondrl.core.errors import (
     UnknownEnvError,
     UnknownNameError,
 )
+from precondrl.core.memo import EvalCache
 from precondrl.core.noisy import NoisyBN
 from precondrl.core.rules import parse_rule
 from precondrl.core.trace import JsonlTracer, MemoryTracer, TraceEvent
@@ -42,6 +43,7 @@ __all__ = [
     "Decision",
     "EmptyMaskError",
     "Enforcer",
+    "EvalCache",
     "Evaluation",
     "Explanation",
     "Gate",

@@ -1,4 +1,4 @@
-"""``precondrl`` command line: train, eval, table, report, bench, bn, check-bn, audit, demo.
+"""``precondrl`` command line: train, eval, table, report, reproduce, config, bench, bn, check-bn, audit, demo.
 
 Exit status: 0 on success; 1 when ``check-bn`` finds an unsound rule or a dead action, or when
 ``audit`` finds a violation; 2 on an error (bad ENV id, option or path).
@@ -10,6 +10,8 @@ Examples::
     precondrl eval runs/minigrid-om-1dlh/baseline-s0 --placement sv
     precondrl table minigrid-om-1dlh --json
     precondrl report --out benchmarks/report
+    precondrl reproduce --suite quick
+    precondrl config astoria-taxi
     precondrl bench overhead minigrid-om-1dlh
     precondrl bn minigrid-om-1dlh --png bn.png
     precondrl check-bn minigrid-om-1dlh --episodes 50
@@ -26,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from precondrl.core.errors import PrecondError
+from precondrl.experiments.config_doc import add_config_parser, run_config
 from precondrl.experiments.registry import DOMAINS, PLACEMENTS
 
 __all__ = ["build_parser", "main"]
@@ -131,7 +134,53 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--steps", type=int, default=150_000)
     d.add_argument("--episodes", type=int, default=100)
     d.add_argument("--out", default="runs/demo")
+    _add_reproduce(sub)
+    add_config_parser(sub)
     return ap
+
+
+# --- precondrl reproduce (experiments/reproduce.py) ---------------------------------------------------------------
+def _add_reproduce(sub: Any) -> None:
+    r = sub.add_parser(
+        "reproduce", help="train, evaluate and tabulate a whole suite of cells (resumable), locally or on Ray",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Bring every cell of a suite (benchmarks/suites/SUITE.toml) to done: train it (an interrupted "
+                    "one resumes\nfrom its checkpoint, a finished one is skipped), evaluate it, copy its result files "
+                    "to RESULTS/ENV/METHOD-sSEED/;\nthen write the tables and the report.\n\n"
+                    "Shared storage: with --backend ray --address, every worker writes the run and result folders "
+                    "itself and the\ndriver reads them, so --runs and --results must be on a filesystem the driver "
+                    "and every worker see at the\nsame path (and every node needs precondrl installed); a local Ray "
+                    "instance or --backend local only needs this disk.")
+    r.add_argument("--suite", default="quick", help="quick (every domain and placement, small budgets, <= 30 min on 2 "
+                                                    "cores), paper (the committed cells) or a suite .toml file")
+    r.add_argument("--env", choices=DOMAINS, default=None, help="only this domain's cells")
+    r.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 of every row (default: the suite's)")
+    r.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: subprocesses here; ray: Ray tasks declaring each cell's num_cpus (the ray extra)")
+    r.add_argument("--address", default=None, help="an existing Ray cluster (default: start a local instance)")
+    r.add_argument("--jobs", type=int, default=None, help="CPUs to use (local, or a local Ray instance); default all")
+    r.add_argument("--results", default=None, help="result root (default: the suite's); the report goes to RESULTS/report")
+    r.add_argument("--runs", default=None, help="run root, with the checkpoints (default: the suite's)")
+    r.add_argument("--no-report", action="store_true", help="write the tables only")
+    r.add_argument("--dry-run", action="store_true", help="print each cell's state and commands; run nothing")
+
+
+def _cmd_reproduce(a: argparse.Namespace) -> int:
+    from precondrl.experiments.reproduce import reproduce
+
+    try:
+        summary = reproduce(a.suite, env=a.env, seeds=a.seeds, backend=a.backend, address=a.address, jobs=a.jobs,
+                            results=a.results, runs=a.runs, report=not a.no_report, dry_run=a.dry_run)
+    except KeyboardInterrupt:
+        print("precondrl: reproduce interrupted; the same command resumes every unfinished cell", file=sys.stderr)
+        return 130
+    for o in summary.outcomes:
+        if o.status == "failed":
+            print(f"precondrl: cell {o.key} failed (log {o.log})", file=sys.stderr)
+    for err in summary.errors:
+        print(f"precondrl: {err}", file=sys.stderr)
+    return summary.exit_code
+# --- end of precondrl reproduce -----------------------------------------------------------------------------------
 
 
 def _cmd_train(a: argparse.Namespace) -> None:
@@ -182,7 +231,7 @@ def _cmd_report(a: argparse.Namespace) -> None:
 
 
 def _cmd_plot(a: argparse.Namespace) -> None:
-    from precondrl.experiments.tables import collect_curves, plot_curves
+    from precondrl.experiments.tables import collect_curves, plot_curves, reference_levels
 
     if a.env == "astoria-taxi":  # the street network with the agent's route beside the Dijkstra route
         from precondrl.domains.astoria.plot import plot_route
@@ -198,7 +247,8 @@ def _cmd_plot(a: argparse.Namespace) -> None:
     if not curves:
         raise PrecondError(f"no learning curves for {a.env!r} under {a.results!r}: train with precondrl train first")
     out = Path(a.out or f"{a.results}/{a.env}/curves.png")
-    print(f"curves of {', '.join(sorted(curves))} drawn to {plot_curves(a.env, curves, out)}")
+    drawn = plot_curves(a.env, curves, out, references=reference_levels(a.env, a.results))
+    print(f"curves of {', '.join(sorted(curves))} drawn to {drawn}")
 
 
 def _cmd_bench(a: argparse.Namespace) -> None:
@@ -272,7 +322,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             demo(a.steps, a.episodes, a.out)
         else:
             cmds = {"train": _cmd_train, "eval": _cmd_eval, "table": _cmd_table, "bench": _cmd_bench, "bn": _cmd_bn,
-                    "plot": _cmd_plot, "check-bn": _cmd_check_bn, "audit": _cmd_audit, "report": _cmd_report}
+                    "plot": _cmd_plot, "check-bn": _cmd_check_bn, "audit": _cmd_audit, "report": _cmd_report,
+                    "reproduce": _cmd_reproduce, "config": run_config}
             return int(cmds[a.cmd](a) or 0)
     except PrecondError as err:
         print(f"precondrl: error: {err}", file=sys.stderr)

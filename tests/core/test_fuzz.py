@@ -587,4 +587,6 @@ def test_fuzzed_observations_evaluate_or_raise_observation_errors() -> None:
     print(f"\n[fuzz] observations: {seen['n']} generated cases tried, {seen['ok']} evaluated; "
           f"{time.process_time() - t0:.1f} s CPU")
     COUNTS["observations"] = seen["n"]
-    assert seen["n"] >= N_OBS
+    # Hypothesis discards generation overruns (data_too_large) without calling the test, so a run may make a
+    # few calls fewer than max_examples
+    assert seen["n"] >= 0.9 * N_OBS

@@ -90,7 +90,7 @@ def _effect(name, before, after, reward):
 def test_memo_key_agrees_with_reading_every_state(drop_rule):
     """The BN's memo and the wrapper's memoised transitions agree with evaluating every state, latches included."""
     fast, full = make_bn(drop_rule=drop_rule), make_bn(drop_rule=drop_rule)
-    full._memo_key = None  # the same BN evaluated from its states at every step
+    full = full.uncached()  # the same BN evaluated by the reference, from its states, at every step
     env = Observer(_raw(), fast)
     tracker = full.new_tracker()
     rng = np.random.default_rng(3)
@@ -107,7 +107,7 @@ def test_memo_key_agrees_with_reading_every_state(drop_rule):
             steps += 1
             if te or tr:
                 break
-    assert env._n_transitions < steps / 2  # most steps were memoised transitions
+    assert env.memo.n_transitions < steps / 2  # most steps were memoised transitions
 
 
 def test_memo_keys_are_the_local_bytes_or_the_whole_view():

@@ -46,6 +46,7 @@ from precondrl.core.errors import (
     check_discrete_action,
     describe,
 )
+from precondrl.core.memo import DEFAULT_SIZE, EvalCache, Hit
 from precondrl.core.rules import RESERVED_NAMES, Rule, parse_rule
 
 __all__ = [
@@ -145,7 +146,11 @@ class StructuralAction:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """phi(s), sigma(s), rho(s) and g* for one observation. Arrays are read-only."""
+    """phi(s), sigma(s), rho(s) and g* for one observation. Arrays are read-only.
+
+    ``key`` identifies the BN state exactly: the predicate then subgoal bits packed into an int
+    (bit i is ``bits[i]``). Everything else here is a function of it, so placements memoise per key.
+    """
 
     predicates: np.ndarray
     subgoals: np.ndarray
@@ -176,6 +181,7 @@ class Evaluation:
 
     @property
     def legal_names(self) -> tuple[str, ...]:
+        """Names of the structural actions whose rule holds."""
         return tuple(sa.name for sa, ok in zip(self.bn.structural, self.legal, strict=True) if ok)
 
     @cached_property
@@ -207,6 +213,8 @@ class BatchEvaluation:
 class SubgoalTracker:
     """Latched subgoal memory for one env (shape ``(m,)``) or N envs (shape ``(N, m)``)."""
 
+    __slots__ = ("latched", "_zero", "key")  # read and written on every evaluation
+
     def __init__(self, n_subgoals: int, n_envs: int | None = None) -> None:
         shape = (n_subgoals,) if n_envs is None else (n_envs, n_subgoals)
         self.latched = np.zeros(shape, dtype=bool)
@@ -234,6 +242,7 @@ class Explanation:
     fire_when: tuple[tuple[str, str, bool], ...] = ()  # (action, condition, holds) for actions that have one
 
     def __str__(self) -> str:
+        """The explanation as lines of text (the rules, their literals and any ``fire_when``)."""
         if self.kind == "navigation":
             return f"action {self.action} is navigation: always legal, never gated"
         if self.kind == "inert":
@@ -250,6 +259,18 @@ class Explanation:
 def _no_parents(parts: Any) -> tuple[()]:
     """The memo key of a predicate without parent states (a constant)."""
     return ()
+
+
+def _frozen(bits: Sequence[bool]) -> np.ndarray:
+    """``bits`` as a read-only bool array."""
+    out = np.array(bits, dtype=bool)
+    out.flags.writeable = False
+    return out
+
+
+def _bit_mask(bits: Iterable[bool]) -> int:
+    """``bits`` packed into an int, bit i set iff ``bits[i]``: an exact key of the BN state."""
+    return sum(1 << i for i, b in enumerate(bits) if b)
 
 
 MAX_ACTIONS = 1 << 20
@@ -313,7 +334,12 @@ class PreconditionBN:
             every state value, e.g. ``lambda o: o["image"][2:5, 4:7].tobytes()`` when all states
             read that patch. :meth:`evaluate` then looks its memo up by this key alone and reads
             the states only on a miss. A key that misses a state's input gives wrong results:
-            check it against ``memo_key=None`` on real rollouts (as the domain tests do).
+            check it against the same BN built with ``cache=False`` on real rollouts (as the
+            domain tests do).
+        cache: True (default): :meth:`evaluate` remembers what it computed in an
+            :class:`~precondrl.core.memo.EvalCache` (:attr:`cache`); False: every call is
+            :meth:`evaluate_reference`, from the states, remembering nothing (``memo_key`` unused).
+        cache_size: the most entries each of the cache's tables keeps.
 
     Raises:
         BNValidationError: (or a subclass) naming the node and the fix.
@@ -332,16 +358,19 @@ class PreconditionBN:
         action_names: Sequence[str] | None = None,
         name: str = "bn",
         memo_key: Callable[[Any], Any] | None = None,
+        cache: bool = True,
+        cache_size: int = DEFAULT_SIZE,
     ) -> None:
         if not isinstance(name, str):
             raise BNValidationError(f"the BN's name must be a string, got {describe(name)}")
         self.name = name
         if memo_key is not None and not callable(memo_key):
             raise BNValidationError(f"memo_key must be a function of the observation, got {describe(memo_key)}")
+        if not isinstance(cache, bool | np.bool_):
+            raise BNValidationError(f"cache must be True or False, got {describe(cache)}")
+        if not _is_int(cache_size) or cache_size < 1:
+            raise BNValidationError(f"cache_size must be a positive int (entries per memo table), got {describe(cache_size)}")
         self._memo_key = memo_key
-        # memo_key(obs) -> evaluation and next latches, one table per latch state (tracker.key; None: no tracker)
-        self._key_cache: dict[bytes | None, dict[Any, tuple[Evaluation, np.ndarray | None, bytes | None]]] = {}
-        self._key_cache_size = 0
         if not _is_int(n_actions) or n_actions < 1:
             raise BNValidationError(
                 f"n_actions must be a positive int (the size of the env's Discrete action space), got {describe(n_actions)}")
@@ -376,7 +405,6 @@ class PreconditionBN:
         self._pred_parent_idx = tuple(tuple(self._state_index[p] for p in pr.parents) for pr in self.predicates)
         # each predicate's memo, keyed by its parents' state bytes (most predicates read one small state)
         self._pred_key = tuple(operator.itemgetter(*idx) if idx else _no_parents for idx in self._pred_parent_idx)
-        self._pred_memo: tuple[dict[Any, bool], ...] = tuple({} for _ in self.predicates)
         self._bit_index = {n: i for i, n in enumerate(self.predicate_names + self.subgoal_names)}
         self.subgoal_rules = tuple(_parse(g.rule, f"subgoal {g.name!r}") for g in self.subgoals)
         self.rules = tuple(_parse(sa.rule, f"structural action {sa.name!r}") for sa in self.structural)
@@ -396,11 +424,8 @@ class PreconditionBN:
         self._struct_action = np.array([sa.action for sa in self.structural], dtype=np.int64)
         self._base_mask = np.zeros(self.n_actions, dtype=bool)
         self._base_mask[list(self.navigation)] = True
-        self._mask_cache: dict[int, np.ndarray] = {}
-        self._eval_cache: dict[tuple[tuple[bool, ...], tuple[bool, ...] | None],
-                               tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
-        self._pbits_cache: dict[tuple[Any, ...], tuple[bool, ...]] = {}  # state values -> predicate bits
-        self._full_cache: dict[tuple[Any, ...], tuple[Evaluation, np.ndarray | None, bytes | None]] = {}
+        self._cache = EvalCache(len(self.predicates), int(cache_size)) if cache else None
+        self._obs_key = memo_key if cache else None  # what the hot path reads: None without a key or a cache
 
     # ---------------------------------------------------------------- validation
     def _check_names(self) -> None:
@@ -570,7 +595,8 @@ class PreconditionBN:
         return tuple(order)
 
     def __deepcopy__(self, memo: dict[int, Any]) -> PreconditionBN:
-        return self  # immutable after validation; its caches are internal
+        """The BN itself: it is immutable after validation, and its cache is shared on purpose."""
+        return self
 
     # ---------------------------------------------------------------- structure
     @property
@@ -579,11 +605,33 @@ class PreconditionBN:
         return self._memo_key
 
     @property
+    def cache(self) -> EvalCache | None:
+        """The memo tables :meth:`evaluate` fills (``stats()``, ``clear()``); None for ``cache=False``."""
+        return self._cache
+
+    def uncached(self) -> PreconditionBN:
+        """This BN as if built with ``cache=False``: every evaluation is :meth:`evaluate_reference`.
+
+        A shallow copy that shares everything else (nodes, rules; a NoisyBN's generator and base
+        BN), for a BN built elsewhere (a domain's ``make_bn()``) to check the memoised path against.
+        """
+        twin = copy.copy(self)
+        twin._cache, twin._obs_key = None, None
+        return twin
+
+    @property
+    def serves(self) -> tuple[int | None, ...]:
+        """Per structural action, the index of the subgoal it serves (its ``serves``), or None."""
+        return self._serves
+
+    @property
     def n_predicates(self) -> int:
+        """How many predicates phi_j the BN has."""
         return len(self.predicates)
 
     @property
     def n_subgoals(self) -> int:
+        """How many subgoals sigma_k the BN has."""
         return len(self.subgoals)
 
     @property
@@ -592,18 +640,23 @@ class PreconditionBN:
         return len(self.predicates) + len(self.subgoals)
 
     def kind_of(self, action: int) -> Literal["navigation", "structural", "inert"]:
+        """Whether env action ``action`` is navigation, structural or inert."""
         if action in self.structural_ids:
             return "structural"
         return "navigation" if action in self.navigation else "inert"
 
     def new_tracker(self, n_envs: int | None = None) -> SubgoalTracker:
+        """Fresh latches for one env (``n_envs=None``) or for ``n_envs`` envs (:meth:`evaluate_batch`)."""
         return SubgoalTracker(len(self.subgoals), n_envs)
 
     def reseed(self, seed: int | None) -> None:
-        """Hook for stochastic BNs (:class:`~precondrl.core.noisy.NoisyBN`); placement wrappers call it at
-        ``reset(seed=...)``. A deterministic BN has nothing to seed."""
+        """Hook for stochastic BNs (:class:`~precondrl.core.noisy.NoisyBN`), called at ``reset(seed=...)``.
+
+        Placement wrappers call it; a deterministic BN has nothing to seed.
+        """
 
     def rule_text(self, i: int) -> str:
+        """The legality rule of structural action ``i`` as text."""
         return str(self.rules[i])
 
     def edges(self) -> list[tuple[str, str]]:
@@ -684,85 +737,95 @@ class PreconditionBN:
             f"observation {describe(obs)}; the BN's predicates are not defined on NaN or infinite states: "
             "check the env's observation (or clip it) before the BN evaluates it")
 
-    def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> tuple[
-            Evaluation, np.ndarray | None, bytes | None]:
-        """The evaluation (subgoals, rho, g*) and the next latches from predicate bits and latches.
-
-        Memoised on (bits, latches), a handful of distinct keys: states with the same predicate
-        values share one :class:`Evaluation`.
-        """
-        lat = None if latched is None else tuple(latched.tolist())
-        hit = self._eval_cache.get((pbits, lat))
-        if hit is not None:
-            return hit
-        k = len(pbits)
-        bits = list(pbits) + [False] * len(self.subgoals)
-        for j in self._subgoal_order:
-            v = self._compiled_subgoals[j](bits)
-            if lat is not None and self._latch[j] and lat[j]:
-                v = True
-            bits[k + j] = v
-        legal = np.array([f(bits) for f in self._compiled_rules], dtype=bool)
-        fire = np.array([ok and (f is None or f(bits)) for ok, f in zip(legal, self._compiled_fire, strict=True)],
-                        dtype=bool)
-        sub = np.array(bits[k:], dtype=bool)
-        pred = np.array(pbits, dtype=bool)
-        for a in (legal, fire, sub, pred):
-            a.flags.writeable = False
-        unmet = np.flatnonzero(~sub)
-        g = int(unmet[0]) if unmet.size else len(self.subgoals)
-        ev = Evaluation(pred, sub, legal, g, hash((pbits, tuple(bits[k:]))), self, fire)
-        new_latched = None
-        if latched is not None:
-            new_latched = latched | (sub & self._latch)
-            new_latched.flags.writeable = False
-        hit = (ev, new_latched, None if new_latched is None else new_latched.tobytes())
-        if len(self._eval_cache) < 65536:
-            self._eval_cache[(pbits, lat)] = hit
-        return hit
-
     def evaluate(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> Evaluation:
         """Evaluate phi(s), sigma(s), rho(s) and g* for one observation.
 
         Predicates must be pure functions of their parent states: the result is memoised on the
-        state values (and latches), so a step costs a few state reads and one dict lookup.
+        state values (and latches), so a step costs a few state reads and one dict lookup (with
+        ``memo_key``, the key and one lookup). With ``cache=False`` this is :meth:`evaluate_reference`.
 
         Args:
             obs: one observation.
             env: the env, needed only by states with ``source="env"``.
             tracker: latched-subgoal memory; read and updated in place. Without it nothing latches.
         """
-        if self._memo_key is not None:
-            latch_key = None if tracker is None else tracker.key
-            table = self._key_cache.get(latch_key)
-            if table is None:
-                table = self._key_cache[latch_key] = {}
+        key_fn = self._obs_key
+        if key_fn is not None:  # the hot path: the key, one lookup, one count
+            cache: EvalCache = self._cache  # type: ignore[assignment]  # set whenever key_fn is
+            if tracker is None:
+                table = cache.untracked
+            else:  # the latches rarely change, and their keys are interned: usually the last table
+                latch_key = tracker.key
+                table = cache.last_table if latch_key is cache.last_latch_key else cache.observation_table(latch_key)
             try:  # free in Python >= 3.11 unless it raises: the hit path does no other check
-                mk = self._memo_key(obs)
+                mk = key_fn(obs)
                 hit = table.get(mk)
             except PrecondError:
                 raise
             except Exception as e:  # an observation memo_key cannot read (wrong type, shape, dtype)
-                raise ObservationLayoutError(
-                    f"BN {self.name!r}: memo_key could not read the observation {describe(obs)} "
-                    f"({type(e).__name__}: {e}); pass one observation with the layout the BN's states read"
-                ) from e
+                raise self._memo_key_error(obs, e) from e
             if hit is None:
                 hit = self._evaluate_states(obs, env, tracker)
-                if self._key_cache_size < 65536:
-                    table[mk] = hit
-                    self._key_cache_size += 1
-        else:
+                cache.remember_observation(table, mk, hit)
+            else:
+                cache.observation_hits += 1
+        elif self._cache is not None:
             hit = self._evaluate_states(obs, env, tracker)
-        ev, new_latched, new_key = hit
-        if tracker is not None:
+        else:
+            return self.evaluate_reference(obs, env=env, tracker=tracker)
+        if tracker is not None and hit[2] is not tracker.key:  # the same (interned) key: the latches held
             # cached latch arrays are read-only and shared: swap the reference, copy-on-write in reset()
-            tracker.latched = new_latched  # type: ignore[assignment]
-            tracker.key = new_key  # type: ignore[assignment]  # not None whenever a tracker was passed
+            tracker.latched, tracker.key = hit[1], hit[2]  # type: ignore[assignment]  # set whenever tracker is
+        return hit[0]
+
+    def evaluate_reference(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> Evaluation:
+        """:meth:`evaluate` by the definitions, remembering nothing (what ``cache=False`` runs).
+
+        States, then predicates, then subgoals in topological order (a latched one stays true),
+        then the rules rho, g* (the first unmet subgoal) and the action mask
+        (:attr:`Evaluation.action_mask`: navigation, plus the env action of each legal rule).
+        The memoised path must agree with it everywhere; the tests check that on real rollouts.
+        Same arguments, errors and tracker update as :meth:`evaluate`.
+        """
+        vals = self._checked_states(obs, env)
+        values: dict[str, bool] = {}
+        try:
+            for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True):
+                values[pr.name] = bool(pr.fn(*[vals[i] for i in idx]))
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._predicate_error(vals, e, batch=False) from e
+        latched = None if tracker is None else tracker.latched
+        for j in self._subgoal_order:
+            held = latched is not None and self.subgoals[j].latch and bool(latched[j])
+            values[self.subgoal_names[j]] = held or self.subgoal_rules[j].evaluate(values)
+        legal = [rule.evaluate(values) for rule in self.rules]
+        fireable = [ok and (f is None or f.evaluate(values)) for ok, f in zip(legal, self.fire_rules, strict=True)]
+        pred = [values[n] for n in self.predicate_names]
+        sub = [values[n] for n in self.subgoal_names]
+        g_star = next((j for j, held in enumerate(sub) if not held), len(sub))
+        ev = Evaluation(_frozen(pred), _frozen(sub), _frozen(legal), g_star, _bit_mask(pred + sub), self,
+                        _frozen(fireable))
+        if tracker is not None:
+            tracker.latched = tracker.latched | (ev.subgoals & self._latch)
+            tracker.key = tracker.latched.tobytes()
         return ev
 
-    def _evaluate_states(self, obs: Any, env: Any, tracker: SubgoalTracker | None) -> tuple[
-            Evaluation, np.ndarray | None, bytes | None]:
+    def _checked_states(self, obs: Any, env: Any) -> list[Any]:
+        """The state values of ``obs``, checked finite and real (errors name the state)."""
+        try:
+            vals = self._state_values(obs, env)
+        except PrecondError:
+            raise
+        except Exception as e:
+            raise self._state_error(obs, env, e) from e
+        bad = _bad_state(vals)
+        if bad is not None:
+            raise self._bad_state_error(bad, vals[bad], obs)
+        return vals
+
+    def _evaluate_states(self, obs: Any, env: Any, tracker: SubgoalTracker | None) -> Hit:
         """Read the states and return the (memoised) evaluation with the tracker's next latches."""
         try:  # free unless it raises
             vals = [f(obs) for f in self._state_fns] if not self._has_env_states else self._state_values(obs, env)
@@ -770,6 +833,7 @@ class PreconditionBN:
             raise
         except Exception as e:
             raise self._state_error(obs, env, e) from e
+        cache: EvalCache = self._cache  # type: ignore[assignment]  # only called with a cache
         try:
             try:  # the hot path: numpy states (arrays and scalars) keyed by their bytes
                 parts = [v.tobytes() for v in vals]
@@ -778,17 +842,20 @@ class PreconditionBN:
             parts.append(None if tracker is None else tracker.key)
             full_key = tuple(parts)
             key: tuple[Any, ...] | None = full_key
-            hit = self._full_cache.get(full_key)
+            hit = cache.states.get(full_key)
         except TypeError:  # unhashable state values: evaluate without memoisation
             key, hit = None, None
-        if hit is None:  # a new state: check its values once (a NaN state is never memoised, so it always gets here)
-            bad = _bad_state(vals)
-            if bad is not None:
-                raise self._bad_state_error(bad, vals[bad], obs)
-            hit = self._evaluate_uncached(vals, tracker, None if key is None else parts)
-            if key is not None and len(self._full_cache) < 65536:
-                self._full_cache[key] = hit
-        return hit
+        if hit is not None:
+            cache.states_hits += 1
+            return hit
+        cache.states_misses += 1
+        # a new state: check its values once (a NaN state is never memoised, so it always gets here)
+        bad = _bad_state(vals)
+        if bad is not None:
+            raise self._bad_state_error(bad, vals[bad], obs)
+        hit = self._from_predicates(self._predicate_bits(vals, None if key is None else parts),
+                                    None if tracker is None else tracker.latched)
+        return hit if key is None else cache.store(cache.states, key, hit)
 
     def _predicate_bits(self, vals: list[Any], parts: list[Any] | None) -> tuple[bool, ...]:
         """phi(s) from the state values; memoised per predicate on its parents' ``parts`` (hashable) if given."""
@@ -796,32 +863,73 @@ class PreconditionBN:
             if parts is None:
                 return tuple(bool(pr.fn(*[vals[i] for i in idx]))
                              for pr, idx in zip(self.predicates, self._pred_parent_idx, strict=True))
+            cache: EvalCache = self._cache  # type: ignore[assignment]  # parts are given only with a cache
             state_key = tuple(parts[:len(self.states)])  # parts may end with the tracker's key
-            hit = self._pbits_cache.get(state_key)
+            hit = cache.predicate_bits.get(state_key)
             if hit is not None:
+                cache.predicate_bits_hits += 1
                 return hit
+            cache.predicate_bits_misses += 1
             out = []
-            for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, self._pred_memo,
+            for pr, idx, get_key, memo in zip(self.predicates, self._pred_parent_idx, self._pred_key, cache.predicate,
                                               strict=True):
                 k = get_key(parts)
                 b = memo.get(k)
                 if b is None:
-                    b = bool(pr.fn(*[vals[i] for i in idx]))
-                    if len(memo) < 65536:
-                        memo[k] = b
+                    cache.predicate_misses += 1
+                    b = cache.store(memo, k, bool(pr.fn(*[vals[i] for i in idx])))
+                else:
+                    cache.predicate_hits += 1
                 out.append(b)
         except PrecondError:
             raise
         except Exception as e:
             raise self._predicate_error(vals, e, batch=False) from e
-        pbits = tuple(out)
-        if len(self._pbits_cache) < 65536:
-            self._pbits_cache[state_key] = pbits
-        return pbits
+        return cache.store(cache.predicate_bits, state_key, tuple(out))
 
-    def _evaluate_uncached(self, vals: list[Any], tracker: SubgoalTracker | None, parts: list[Any] | None) -> tuple[
-            Evaluation, np.ndarray | None, bytes | None]:
-        return self._from_predicates(self._predicate_bits(vals, parts), None if tracker is None else tracker.latched)
+    def _from_predicates(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> Hit:
+        """The evaluation (subgoals, rho, g*) and the next latches from predicate bits and latches.
+
+        Memoised on (bits, latches), a handful of distinct keys: states with the same predicate
+        values share one :class:`Evaluation`.
+        """
+        cache = self._cache
+        if cache is None:
+            return self._derive(pbits, latched)
+        key = (pbits, None if latched is None else latched.tobytes())
+        hit = cache.bits.get(key)
+        if hit is None:
+            cache.bits_misses += 1
+            return cache.store(cache.bits, key, self._derive(pbits, latched))
+        cache.bits_hits += 1
+        return hit
+
+    def _derive(self, pbits: tuple[bool, ...], latched: np.ndarray | None) -> Hit:
+        """Subgoals (latched), rho, fireable and g* from the predicate bits, with the next latches."""
+        lat = None if latched is None else latched.tolist()
+        k = len(pbits)
+        bits = list(pbits) + [False] * len(self.subgoals)
+        for j in self._subgoal_order:
+            v = self._compiled_subgoals[j](bits)
+            if lat is not None and self._latch[j] and lat[j]:
+                v = True
+            bits[k + j] = v
+        legal = [f(bits) for f in self._compiled_rules]
+        fire = [ok and (f is None or f(bits)) for ok, f in zip(legal, self._compiled_fire, strict=True)]
+        sub = _frozen(bits[k:])
+        unmet = np.flatnonzero(~sub)
+        g = int(unmet[0]) if unmet.size else len(self.subgoals)
+        ev = Evaluation(_frozen(pbits), sub, _frozen(legal), g, _bit_mask(bits), self, _frozen(fire))
+        if latched is None:
+            return ev, None, None
+        new_latched = latched | (sub & self._latch)
+        new_latched.flags.writeable = False
+        return ev, new_latched, new_latched.tobytes() if self._cache is None else self._cache.latch_key(new_latched)
+
+    def _memo_key_error(self, obs: Any, cause: Exception) -> ObservationLayoutError:
+        return ObservationLayoutError(
+            f"BN {self.name!r}: memo_key could not read the observation {describe(obs)} "
+            f"({type(cause).__name__}: {cause}); pass one observation with the layout the BN's states read")
 
     def evaluate_batch(
         self, obs: Any, *, tracker: SubgoalTracker | None = None, n: int | None = None
@@ -893,16 +1001,28 @@ class PreconditionBN:
         return BatchEvaluation(bits[:, :k], sub, legal, g, mask, fire)
 
     def mask_for_key(self, key: int, legal: np.ndarray) -> np.ndarray:
-        hit = self._mask_cache.get(key)
+        """The action mask of the BN state ``key`` (an :attr:`Evaluation.key`) whose rules gave ``legal``.
+
+        Read-only; remembered per key in the cache's ``mask`` table.
+        """
+        cache = self._cache
+        if cache is None:
+            return self._mask_of(legal)
+        hit = cache.mask.get(key)
         if hit is None:
-            hit = self._base_mask.copy()
-            for i, ok in enumerate(legal):
-                if ok:
-                    hit[self._struct_action[i]] = True
-            hit.flags.writeable = False
-            if len(self._mask_cache) < 65536:
-                self._mask_cache[key] = hit
+            cache.mask_misses += 1
+            return cache.store(cache.mask, key, self._mask_of(legal))
+        cache.mask_hits += 1
         return hit
+
+    def _mask_of(self, legal: Sequence[bool] | np.ndarray) -> np.ndarray:
+        """Navigation, plus the env action of every legal structural rule (read-only)."""
+        mask = self._base_mask.copy()
+        for i, ok in enumerate(legal):
+            if ok:
+                mask[self._struct_action[i]] = True
+        mask.flags.writeable = False
+        return mask
 
     def action_mask(self, obs: Any, *, env: Any = None, tracker: SubgoalTracker | None = None) -> np.ndarray:
         """Legality over the full action space (navigation always legal, inert never)."""

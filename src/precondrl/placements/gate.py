@@ -62,11 +62,12 @@ class Gate:
 
     def candidates(self, ev: Evaluation) -> tuple[int, ...]:
         """Indices of legal structural actions consistent with g* (and whose ``fire_when`` holds, if read)."""
-        g, serves = ev.active_subgoal, self.bn._serves
+        g, serves = ev.active_subgoal, self.bn.serves
         ok = ev.fireable if self.fire_when else ev.legal
         return tuple(i for i, o in enumerate(ok) if o and (serves[i] is None or serves[i] == g))
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        """The executed action and what happened, for the proposal ``proposed`` in the state ``ev`` (rules above)."""
         bn = self.bn
         names = [sa.name for sa in bn.structural]
         blocked: tuple[str, ...] = ()

@@ -30,6 +30,7 @@ from precondrl.core.bn import Evaluation, PreconditionBN
 from precondrl.core.errors import ActionSpaceMismatchError, BNValidationError, InvalidActionError, check_discrete_action
 from precondrl.core.trace import EpisodeCounts, TraceEvent, Tracer
 from precondrl.placements.gate import CHOOSE_FALLBACK, Decision, Gate
+from precondrl.placements.transitions import Node, TransitionMemo
 
 __all__ = ["INFO_KEY", "MASK_KEY", "Enforcer", "Fallback", "Observer", "PreconditionFeatures", "Verifier", "policy_fallback",
            "verifier_masks"]
@@ -38,35 +39,8 @@ INFO_KEY = "precond"
 MASK_KEY = "action_mask"
 
 
-class _Node:
-    """What a wrapper caches per BN state (``Evaluation.key``, predicates and subgoals).
-
-    The tracker's latches after an evaluation are its latched subgoals, so they too are a
-    function of the node; with the BN's ``memo_key`` (which determines every state), the next
-    node is a function of this node and the next observation's key: ``next`` memoises it.
-    (A slotted class: its attributes are read on every step.)
-    """
-
-    __slots__ = ("ev", "mask", "info", "decisions", "next", "latched", "latch_key")
-
-    def __init__(self, ev: Evaluation, info: dict[str, Any], latched: np.ndarray, latch_key: bytes) -> None:
-        self.ev = ev
-        self.mask: np.ndarray = ev.action_mask  # info["action_mask"]
-        self.info = info  # info["precond"] of a step without an event (copied into each step's info, never mutated)
-        # policy action -> (executed env action, the decision if it is an event, else None)
-        self.decisions: dict[int, tuple[int, Decision | None]] = {}
-        self.next: dict[Any, _Node] = {}  # memo key of the next observation -> next node
-        self.latched = latched  # the tracker after this evaluation
-        self.latch_key = latch_key
-
-
 _ID_TYPES = frozenset({int, np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64})
 """Action types whose memoised decision is looked up directly (hashing equal to an id means being that id)."""
-
-
-def _no_memo_key(obs: Any) -> None:
-    """Stands in for a BN without ``memo_key``: transitions are never memoised, every step evaluates."""
-    return None
 
 
 class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
@@ -76,16 +50,20 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         env: an env with ``Discrete(bn.n_actions)`` actions.
         bn: the precondition BN.
         tracer: receives every :class:`TraceEvent` (e.g. a ``JsonlTracer``).
+        memoize: True (default): remember the BN state of each (state, next observation key) pair
+            and the decision per (state, action) (:class:`~precondrl.placements.transitions.TransitionMemo`);
+            False: evaluate the BN and decide again at every step.
 
     Under this wrapper an illegal structural action runs; it is traced as ``"illegal"``.
     """
 
     placement = "observe"
 
-    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None,
+                 memoize: bool = True) -> None:
         # references, not copies: the BN and the tracer are shared objects (the first record wins,
         # so subclasses record their own arguments before calling this)
-        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, _disable_deepcopy=True)
+        gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, memoize=memoize, _disable_deepcopy=True)
         gym.Wrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Discrete) or int(space.n) != bn.n_actions:
@@ -100,10 +78,9 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         self._rule_text = {sa.name: str(r) for sa, r in zip(bn.structural, bn.rules, strict=True)}  # for traces
         self._rules_cache: dict[Decision, dict[str, str]] = {}  # the rules a decision concerns
         self._tracker = bn.new_tracker()
-        self._node: _Node | None = None
-        self._nodes: dict[int, _Node] = {}
-        self._memo_key = bn.memo_key or _no_memo_key
-        self._n_transitions = 0
+        self._node: Node | None = None
+        self.memo = TransitionMemo(bn, enabled=memoize)
+        self._memo_key = self.memo.key  # read on every step
         self._step = 0
         self._episode = -1
         self._reset_seed: int | None = None
@@ -146,6 +123,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
 
     # -- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset the env, re-seed the BN, forget the latches and evaluate the first observation."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._reset_seed = seed
         self.bn.reseed(seed)
@@ -158,6 +136,7 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Decide ``action`` in the current BN state, step the env and evaluate its next observation."""
         # The hot path is kept short on purpose (the BN's overhead is a measured target): a step
         # seen before costs one lookup for the decision, the memo key and one lookup for the next node.
         node = self._node
@@ -184,28 +163,19 @@ class Observer(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs)
             info[INFO_KEY]["episode"] = dict(self.episode_counts)
         return obs, reward, terminated, truncated, info
 
-    def _transition(self, node: _Node, obs: Any, mk: Any) -> _Node:
+    def _transition(self, node: Node, obs: Any, mk: Any) -> Node:
         """Evaluate ``obs`` after ``node`` (the BN's own memo usually hits) and memoise the step."""
         tracker = self._tracker
         tracker.latched, tracker.key = node.latched, node.latch_key  # as it was after node's evaluation
         nxt = self._node_of(self.bn.evaluate(obs, env=self.env, tracker=tracker))
-        if mk is not None and self._n_transitions < 262144:
-            node.next[mk] = nxt
-            self._n_transitions += 1
+        self.memo.link(node, mk, nxt)
         return nxt
 
-    def _node_of(self, ev: Evaluation) -> _Node:
+    def _node_of(self, ev: Evaluation) -> Node:
         """This wrapper's node for the BN state of ``ev`` (created on first sight, after evaluating ``ev``)."""
-        node = self._nodes.get(ev.key)
-        if node is None:
-            tracker = self._tracker
-            node = _Node(ev, {"active_subgoal": ev.active_subgoal_name, "event": None, "placement": self.placement},
-                         tracker.latched, tracker.key)
-            if len(self._nodes) < 65536:
-                self._nodes[ev.key] = node
-        return node
+        return self.memo.node_of(ev, self.placement, self._tracker.latched, self._tracker.key)
 
-    def _decision(self, action: Any, node: _Node) -> tuple[int, Decision | None]:
+    def _decision(self, action: Any, node: Node) -> tuple[int, Decision | None]:
         """Validate a policy action, decide it in ``node``'s state and memoise the decision."""
         proposed = self.policy_to_env(action)
         d = self.decide(proposed, node.ev)
@@ -280,6 +250,8 @@ class Verifier(Observer):
     forbids once the door is open). The verifier therefore auto-fires an action only where its
     ``fire_when`` condition (if the BN gives one) holds too; see benchmarks/README.md.
 
+    ``memoize`` is :class:`Observer`'s.
+
     Raises:
         BNValidationError: ``fallback="noop"`` on a BN without ``noop_action``, an int fallback that
             is structural or out of range, or an unknown fallback value.
@@ -289,11 +261,12 @@ class Verifier(Observer):
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, *, tracer: Tracer | None = None,
                  autofire: bool | Literal["on_block"] = True,
-                 fallback: Literal["auto", "noop", "random"] | int | Fallback = "auto", seed: int | None = None) -> None:
+                 fallback: Literal["auto", "noop", "random"] | int | Fallback = "auto", seed: int | None = None,
+                 memoize: bool = True) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, autofire=autofire, fallback=fallback,
-                                                 seed=seed, _disable_deepcopy=True)
+                                                 seed=seed, memoize=memoize, _disable_deepcopy=True)
         self._fallback_action, dynamic = _resolve_fallback(bn, fallback)
-        super().__init__(env, bn, tracer=tracer)
+        super().__init__(env, bn, tracer=tracer, memoize=memoize)
         self._gate = Gate(bn, on_ambiguous="skip", autofire=autofire, fire_when=True)
         self.memoize_decisions = not dynamic  # a drawn or policy-chosen fallback is decided afresh every step
         self._dynamic_fallback = fallback if callable(fallback) else None
@@ -301,6 +274,7 @@ class Verifier(Observer):
         self._obs: Any = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """:meth:`Observer.reset`; a seed also re-seeds the ``"random"`` fallback."""
         if seed is not None:
             self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))  # apart from the env's
         obs, info = super().reset(seed=seed, options=options)
@@ -308,11 +282,13 @@ class Verifier(Observer):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """:meth:`Observer.step`, keeping the observation for a callable fallback."""
         out = super().step(action)
         self._obs = out[0]
         return out
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        """The gate's decision, with the fallback action in place of a block on a BN without ``noop_action``."""
         d = self._gate.decide(proposed, ev)
         if d.executed != CHOOSE_FALLBACK:
             return d
@@ -415,7 +391,8 @@ class Enforcer(Observer):
     ``bn.navigation[i]``. When a legal structural action is consistent with g*, it replaces that
     step's navigation action (several: the first in declaration order, traced as auto-fired).
     Training stores the policy's own navigation action; the firing is the env's dynamics.
-    ``action_masks()`` still reports legality over the env's full action space.
+    ``action_masks()`` still reports legality over the env's full action space. ``memoize`` is
+    :class:`Observer`'s.
     """
 
     placement = "se"
@@ -427,19 +404,22 @@ class Enforcer(Observer):
         *,
         tracer: Tracer | None = None,
         on_ambiguous: Literal["skip", "first"] = "first",
+        memoize: bool = True,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, bn=bn, tracer=tracer, on_ambiguous=on_ambiguous,
-                                                 _disable_deepcopy=True)
-        super().__init__(env, bn, tracer=tracer)
+                                                 memoize=memoize, _disable_deepcopy=True)
+        super().__init__(env, bn, tracer=tracer, memoize=memoize)
         self._gate = Gate(bn, on_ambiguous=on_ambiguous)
         self._nav = bn.navigation
         self.action_space = gym.spaces.Discrete(len(self._nav))
         self._hint = f" (SE's policy picks a navigation index for env actions {list(self._nav)}; the BN fires the rest)"
 
     def policy_to_env(self, action: Any) -> int:
+        """The env action of navigation index ``action``; raise on an invalid one."""
         return self._nav[check_discrete_action(action, len(self._nav), "SE navigation index", self._hint)]
 
     def decide(self, proposed: int, ev: Evaluation) -> Decision:
+        """The gate's decision (a legal structural action consistent with g* fires)."""
         return self._gate.decide(proposed, ev)
 
 
@@ -478,6 +458,7 @@ class PreconditionFeatures(gym.ObservationWrapper[Any, Any, Any], gym.utils.Reco
             self.observation_space = gym.spaces.Dict({"obs": inner, "precond": feat})
 
     def observation(self, observation: Any) -> Any:
+        """``observation`` with the BN's features under ``"precond"``."""
         ev: Evaluation = self.env.get_wrapper_attr("evaluation")
         g = self._eye[ev.active_subgoal].copy()  # not a view of the shared one-hot table
         feat = np.concatenate([ev.features, g]) if self.include == "all" else g
