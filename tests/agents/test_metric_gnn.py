@@ -12,19 +12,8 @@ pytest.importorskip("networkx")
 
 from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GraphTensors, QTablePolicy  # noqa: E402
 from precondrl.agents.metric_gnn import INPUTS, GoalMetricGNN, GoalRefinedMetricGNN  # noqa: E402
-from precondrl.domains.astoria import load_network, make_eval_trips  # noqa: E402
+from precondrl.domains.astoria import make_eval_trips  # noqa: E402
 from precondrl.domains.astoria.experiment import evaluate_policy  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def net():
-    torch.set_num_threads(1)
-    return load_network("astoria-zone7")
-
-
-@pytest.fixture(scope="module")
-def graph(net):
-    return GraphTensors(net)
 
 
 def _trained_like(model: GoalMetricGNN) -> GoalMetricGNN:
@@ -46,45 +35,45 @@ class _Recording:
         return getattr(self._graph, name)
 
 
-def test_reads_only_its_listed_inputs(graph):
+def test_reads_only_its_listed_inputs(zone7_graph):
     torch.manual_seed(0)
     model = GoalMetricGNN(hidden=8, iterations=2, embed=4)
-    rec = _Recording(graph)
+    rec = _Recording(zone7_graph)
     model.node_values(rec, [0, 3])  # type: ignore[arg-type]
     # geometry, degrees and the move table; no route, hop count or distance to a goal
     assert rec.read <= {"static", "cost", "heading", "nbr", "mask", "move_src", "move_slot", "n_nodes", "n_slots",
                         "span_km", "km_per_unit", "check_goals"}, rec.read
     assert "line_units" not in rec.read and "pos_km" not in rec.read
-    assert graph.static.shape[1] == len(INPUTS["node"])
-    assert model._edge_features(graph).shape[-1] == len(INPUTS["edge"])
+    assert zone7_graph.static.shape[1] == len(INPUTS["node"])
+    assert model._edge_features(zone7_graph).shape[-1] == len(INPUTS["edge"])
 
 
-def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(graph):
+def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(zone7_graph):
     torch.manual_seed(5)
     refined = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=3)
     base = GoalMetricGNN(hidden=8, iterations=2, embed=4)
     base.load_state_dict({k: v for k, v in refined.state_dict().items() if not k.startswith("z_")})
-    rec = _Recording(graph)
+    rec = _Recording(zone7_graph)
     v = refined.node_values(rec, [0, 3])  # type: ignore[arg-type]
     assert "line_units" not in rec.read and "pos_km" not in rec.read
-    assert torch.allclose(v, base.node_values(graph, [0, 3]))  # the correction starts at zero
+    assert torch.allclose(v, base.node_values(zone7_graph, [0, 3]))  # the correction starts at zero
     assert torch.all(v[[0, 1], [0, 3]] == 0)
     _trained_like(refined)
     with torch.no_grad():
         refined.z_out.weight.normal_(0.0, 0.3)
-    refined.q_values(graph, [0, 9]).masked_fill(~graph.mask[None], 0.0).sum().backward()
+    refined.q_values(zone7_graph, [0, 9]).masked_fill(~zone7_graph.mask[None], 0.0).sum().backward()
     for name, p in refined.named_parameters():
         assert p.grad is not None and torch.any(p.grad != 0), name
     with pytest.raises(GNNConfigError, match="refine"):
         GoalRefinedMetricGNN(refine=0)
 
 
-def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(graph):
+def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(zone7_graph):
     torch.manual_seed(1)
     model = _trained_like(GoalMetricGNN(hidden=16, iterations=3, embed=8))
-    goals = torch.arange(graph.n_nodes)
+    goals = torch.arange(zone7_graph.n_nodes)
     with torch.no_grad():
-        v = model.node_values(graph, goals)  # (G, N): V(n | g) = -d(n, g)
+        v = model.node_values(zone7_graph, goals)  # (G, N): V(n | g) = -d(n, g)
         d = -v.T  # d[n, g]
     assert torch.all(d >= 0) and torch.all(torch.diagonal(d) == 0)
     # the triangle inequality d(x, z) <= d(x, y) + d(y, z) for every y (up to float rounding)
@@ -93,26 +82,26 @@ def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(graph
     assert not torch.allclose(d, d.T)  # asymmetric: one-way streets are representable
     # one goal's values do not change when other goals share the batch
     with torch.no_grad():
-        alone = model.node_values(graph, [7])
+        alone = model.node_values(zone7_graph, [7])
     assert torch.allclose(alone[0], v[7], atol=1e-5)
 
 
-def test_every_parameter_gets_a_gradient(graph):
+def test_every_parameter_gets_a_gradient(zone7_graph):
     torch.manual_seed(2)
     model = _trained_like(GoalMetricGNN(hidden=8, iterations=2, embed=4))
-    model.q_values(graph, [0, 9]).masked_fill(~graph.mask[None], 0.0).sum().backward()
+    model.q_values(zone7_graph, [0, 9]).masked_fill(~zone7_graph.mask[None], 0.0).sum().backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and torch.any(p.grad != 0), name
 
 
-def test_untrained_it_does_not_route(net, graph):
+def test_untrained_it_does_not_route(zone7_net, zone7_graph):
     """Unlike GoalVIN (whose untrained backups already route by hop count), nothing in it plans: untrained,
     its values are minus the straight-line distance, and greedy moves on them get stuck on most trips."""
     torch.manual_seed(3)
     trainer = GNNHERTrainer(GNNHERConfig(graph="astoria-zone7", arch="metric", hidden=16, iterations=4, embed=8,
                                          n_envs=2, steps=100))
-    trips = make_eval_trips(net, trainer.split, 40, seed=1)
-    row = evaluate_policy(net, QTablePolicy(trainer.model, graph), trips, placement="se")
+    trips = make_eval_trips(zone7_net, trainer.split, 40, seed=1)
+    row = evaluate_policy(zone7_net, QTablePolicy(trainer.model, zone7_graph), trips, placement="se")
     assert row["success_rate"] < 0.6, row
 
 
@@ -140,7 +129,7 @@ def _distances(graph: GraphTensors, goals: list[int]) -> np.ndarray:
     return np.stack(out)
 
 
-def test_tiny_training_moves_the_values_towards_the_route_costs(net):
+def test_tiny_training_moves_the_values_towards_the_route_costs(zone7_net):
     torch.manual_seed(4)
     cfg = GNNHERConfig(graph="astoria-zone7", arch="metric", hidden=16, iterations=4, embed=8, steps=4000, n_envs=4,
                        learning_starts=300, train_every=32, goals_per_batch=16, sweep=True, buffer_size=20_000,

@@ -12,7 +12,6 @@ pytest.importorskip("torch_geometric")
 from precondrl.core.errors import PrecondError  # noqa: E402
 from precondrl.domains.astoria import (  # noqa: E402
     dijkstra_trip_route,
-    load_network,
     make_env,
     make_eval_trips,
     run_episode,
@@ -26,9 +25,8 @@ N_TRIPS = 60
 
 
 @pytest.fixture(scope="module")
-def zone7():
-    torch.set_num_threads(1)
-    return load_network("astoria-zone7")
+def zone7(zone7_net):
+    return zone7_net
 
 
 @pytest.fixture(scope="module")

@@ -943,15 +943,7 @@ class PreconditionBN:
         """
         if any(st.source == "env" for st in self.states):
             raise BNValidationError("evaluate_batch cannot read env states (source='env'); evaluate one env at a time")
-        try:
-            vals = [st.fn(obs) for st in self.states]
-        except PrecondError:
-            raise
-        except Exception as e:
-            raise self._state_error(obs, None, e) from e
-        bad = _bad_state(vals)
-        if bad is not None:
-            raise self._bad_state_error(bad, vals[bad], obs)
+        vals = self._checked_states(obs, None)
         try:
             cols = [
                 np.asarray(pr.fn(*[vals[i] for i in idx]), dtype=bool)
