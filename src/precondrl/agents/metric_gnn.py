@@ -130,6 +130,10 @@ class GoalMetricGNN(GoalValueNet):
 
     def embeddings(self, graph: GraphTensors) -> tuple[torch.Tensor, torch.Tensor]:
         """``(a, s)``, each ``(N, embed)``: the asymmetric and symmetric halves of every node's embedding."""
+        return self._readout(graph, self._node_states(graph))
+
+    def _node_states(self, graph: GraphTensors) -> torch.Tensor:
+        """``(N, hidden)`` node states after the goal-independent message passing."""
         rev = self._reverse.get(id(graph))
         if rev is None:
             rev = self._reverse[id(graph)] = _Reverse(graph)
@@ -143,7 +147,10 @@ class GoalMetricGNN(GoalValueNet):
             agg = torch.cat([self._aggregate(ab[:, :hd], ab[:, hd : 2 * hd], graph.nbr, e_out, graph.mask),
                              self._aggregate(ab[:, 2 * hd : 3 * hd], ab[:, 3 * hd :], rev.src, e_in, rev.mask)], dim=-1)
             h = self.gru(torch.relu(self.agg(agg)), h)
-        self._last_h = h
+        return h
+
+    def _readout(self, graph: GraphTensors, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The embedding halves ``(a, s)`` of node states ``h``."""
         phi = self.out(h)
         return phi[:, : self.embed], phi[:, self.embed :] + self.pos(graph.static[:, :2])
 
@@ -152,10 +159,11 @@ class GoalMetricGNN(GoalValueNet):
         """``(B, N)`` ``V(n | g) = -d(n, g)`` in cost units (exactly 0 at the goal)."""
         g = graph.check_goals(goals)
         self.forward_count += g.numel()
-        return self._metric_values(graph, g)
+        return self._metric_values(graph, g, self._node_states(graph))
 
-    def _metric_values(self, graph: GraphTensors, g: torch.Tensor) -> torch.Tensor:
-        a, s = self.embeddings(graph)
+    def _metric_values(self, graph: GraphTensors, g: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """``-d(n, g)`` from the node states ``h`` (0 at each goal)."""
+        a, s = self._readout(graph, h)
         asym = torch.relu(a[None, :, :] - a[g][:, None, :]).amax(dim=-1)
         diff = s[None, :, :] - s[g][:, None, :]
         sym = torch.sqrt((diff * diff).sum(dim=-1) + 1e-8) - 1e-4  # smooth at 0, exactly 0 at n = g
@@ -206,12 +214,13 @@ class GoalRefinedMetricGNN(GoalMetricGNN):
         """``(B, N)`` refined values in cost units (exactly 0 at the goal)."""
         g = graph.check_goals(goals)
         self.forward_count += g.numel()
-        v0 = self._metric_values(graph, g)  # (B, N); also leaves the node states in self._last_h
+        h_nodes = self._node_states(graph)
+        v0 = self._metric_values(graph, g, h_nodes)  # (B, N)
         b, n, h = g.numel(), graph.n_nodes, self.hidden
         scale = graph.span_km / graph.km_per_unit
         at_goal = torch.zeros(b, n)
         at_goal[torch.arange(b), g] = 1.0
-        z = torch.relu(self.z_enc(torch.stack([v0 / scale, at_goal], dim=-1)) + self.z_h(self._last_h)[None])
+        z = torch.relu(self.z_enc(torch.stack([v0 / scale, at_goal], dim=-1)) + self.z_h(h_nodes)[None])
         residual = (-graph.cost[None] + v0[:, graph.nbr] - v0[..., None]).clamp(-5.0, 5.0)  # (B, N, D)
         feat = torch.cat([self._edge_features(graph)[None].expand(b, -1, -1, -1), residual[..., None]], dim=-1)
         e = self.z_edge(feat) + (~graph.mask)[None, ..., None].float() * -1e4
