@@ -3,7 +3,8 @@
 # Resumable: a finished cell is skipped, an interrupted one resumes from its checkpoint.
 # Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
 # Run dirs (with checkpoints) live in $RUNS/ENV (default runs); result files are copied to
-# $RESULTS/ENV (default benchmarks/results).
+# $RESULTS/ENV/METHOD-sSEED (default benchmarks/results, the folders precondrl table ENV reads), METHOD being
+# PLACEMENT$METHOD_SUFFIX: the table's name of the cell's method (astoria_taxi.sh sets _vin: se_vin-s0).
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
 # (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS; $SV_VARIANTS (default "sv")
 # lists the verifier variants evaluated on each baseline run.
@@ -15,6 +16,7 @@ RES=${RESULTS:-benchmarks/results}/$ENV
 for cell in "$@"; do
   IFS=: read -r placement seed steps <<<"$cell"
   run=${RUNS:-runs}/$ENV/$placement-s$seed
+  dest=$RES/$placement${METHOD_SUFFIX:-}-s$seed
   if [ -f "$run/meta.json" ] && grep -q '"finished": true' "$run/meta.json"; then
     echo "[$(date +%T)] $cell already trained"
   elif [ -f "$run/config.json" ]; then
@@ -32,13 +34,13 @@ for cell in "$@"; do
       $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "$sv"
     done
   fi
-  mkdir -p "$RES/$placement-s$seed"
-  cp "$run"/config.json "$run"/meta.json "$run"/eval_*.json "$RES/$placement-s$seed/"
+  mkdir -p "$dest"
+  cp "$run"/config.json "$run"/meta.json "$run"/eval_*.json "$dest/"
   for m in "$run"/metrics.jsonl "$run"/agent/metrics.jsonl; do  # the taxi trainer logs under agent/
-    if [ -f "$m" ]; then cp "$m" "$RES/$placement-s$seed/"; fi
+    if [ -f "$m" ]; then cp "$m" "$dest/"; fi
   done
   for t in "$run"/trace_*.jsonl; do
-    if [ -f "$t" ]; then gzip -c "$t" > "$RES/$placement-s$seed/$(basename "$t").gz"; fi
+    if [ -f "$t" ]; then gzip -c "$t" > "$dest/$(basename "$t").gz"; fi
   done
   echo "[$(date +%T)] $cell done"
 done

@@ -2,7 +2,8 @@
 
 Usage: python benchmarks/fetch/repair_action_log.py RUN_DIR STATS POSITIONS [POSITIONS ...]
   e.g. python benchmarks/fetch/repair_action_log.py runs/deep-utd2-ln-ebp-rank/fetch-pick-place/baseline-s0 \
-         benchmarks/results/deep-utd2-ln-ebp-rank/partial/baseline-s0-100k/replay_stats.txt 19999
+         replay_stats.txt 19999
+  (that STATS file: git show 0700ba4:benchmarks/results/deep-utd2-ln-ebp-rank/partial/baseline-s0-100k/replay_stats.txt)
 
 A resume from `replay_buffer.pkl` cuts the buffer's last episode and resets the env (seeded with the run's
 seed), so the stored transitions no longer form one stream. Logs written since commit 5c9f251 (2026-12-17) record where

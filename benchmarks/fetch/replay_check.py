@@ -1,6 +1,6 @@
 """Check on a real checkpoint that replaying its action log rebuilds its replay buffer exactly.
 
-Usage: python benchmarks/fetch/replay_check.py RUN_DIR > benchmarks/results/.../replay_check.json
+Usage: python benchmarks/fetch/replay_check.py RUN_DIR > replay_check.json
 
 Copies RUN_DIR's config, model and replay buffer to a scratch directory, writes the action log from the
 buffer (export_action_log), builds the run's agent, loads the model and replays the log through a fresh

@@ -1,6 +1,6 @@
 """SAC+HER training throughput on FetchPickAndPlace-v4 (SE env), side by side in one process.
 
-Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] [ROW ...] > benchmarks/results/fetch-pick-place/throughput.json
+Usage: python benchmarks/fetch/throughput.py [STEPS] [REPEATS] [ROW ...] > throughput.json
 (no ROW: every row below)
 
 Rows: the raw env's steps/s (random actions), SB3 SAC at its defaults for HER (one gradient step per env

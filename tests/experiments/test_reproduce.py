@@ -134,8 +134,7 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
                     ("", MG, "maskable_ppo"): [0, 1, 2], ("", "fetch-pick-place", "baseline"): [0, 1, 2],
                     ("", "fetch-pick-place", "se_targets"): [0, 1, 2], ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
                     ("", "astoria-taxi", "sv"): [0, 1, 2], ("", "astoria-taxi", "se"): [0, 1, 2],
-                    ("", "astoria-taxi", "sl"): [0, 1, 2], ("1m", "astoria-taxi", "sv"): [0, 1, 2],
-                    ("1m", "astoria-taxi", "se"): [0, 1, 2]}
+                    ("", "astoria-taxi", "sl"): [0, 1, 2]}
     assert s.results == "benchmarks/results" and s.banner is None
 
 
@@ -151,7 +150,7 @@ if argv[2] == "train":
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({{"placement": argv[argv.index("--placement") + 1]}}))
     (out / "meta.json").write_text('{{"finished": true}}')
-    (out / "agent").mkdir(exist_ok=True)  # the taxi trainer's metrics (astoria_taxi_1m.sh copies them)
+    (out / "agent").mkdir(exist_ok=True)  # the taxi trainer's metrics (cells.sh copies them)
     (out / "agent" / "metrics.jsonl").write_text("")
 else:
     run = Path(argv[3])
@@ -203,7 +202,6 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
     ("fetch_variant.sh", ["deep-utd2-ln-ebp-rank", "baseline:1:300000", "sl_targets:0:60000"],
      {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/baseline-s1", "fetch-pick-place/sl_targets-s0"]),
     ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl-s1", "astoria-taxi/sv-s2"]),
-    ("astoria_taxi_1m.sh", ["se", "0"], {}, ["1m/astoria-taxi/se-s0"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
                                                     keys: list[str]) -> None:

@@ -1,9 +1,14 @@
 import json
+from pathlib import Path
+
+import pytest
 
 from precondrl.cli import main
-from precondrl.experiments.tables import collect_curves, speedups
+from precondrl.experiments.registry import DOMAINS
+from precondrl.experiments.tables import collect_curves, eval_method, speedups
 
 ENV = "fetch-pick-place"
+RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
 
 
 def _run(root, name, placement, seed, curve, sv_curve=None, success=0.9):
@@ -97,3 +102,26 @@ def test_every_row_carries_its_iqm_and_bootstrap_interval_over_seeds(tmp_path, c
     out = capsys.readouterr().out
     assert "IQM [95% CI]" in out and f"80.0 [{100 * base['ci_low']:.1f}, {100 * base['ci_high']:.1f}]" in out
     assert "100.0 [100.0, 100.0]" in next(x for x in out.splitlines() if x.startswith("SE + g* targets"))
+
+
+def test_the_committed_results_hold_one_folder_per_cell_the_tables_read():
+    """``benchmarks/results/<env>/<method>-s<seed>/``: one folder per domain, in it one per cell, each named
+    after the (method, seed) that ``precondrl table ENV`` counts its own evaluation under (a taxi GoalVIN run of
+    ``se`` is ``se_vin-sS``); beside the cells only the committed table and curves."""
+    if not RESULTS.is_dir():
+        pytest.skip("no committed results")
+    assert sorted(p.name for p in RESULTS.iterdir()) == sorted(DOMAINS)
+    for env in DOMAINS:
+        entries = list((RESULTS / env).iterdir())
+        assert {p.name for p in entries if p.is_file()} <= {"table.txt", "table.json", "curves.png"}, env
+        cells = [p for p in entries if p.is_dir()]
+        assert cells, env
+        for cell in cells:
+            method, sep, seed = cell.name.rpartition("-s")
+            assert sep and seed.isdigit(), cell
+            counted = set()
+            for path in cell.glob("eval_*.json"):
+                res = json.loads(path.read_text())
+                assert res["env_id"] == env and int(res["seed"]) == int(seed), path
+                counted.add(eval_method(env, res, path))
+            assert method in counted, (cell, counted)

@@ -54,12 +54,10 @@ from precondrl.experiments.tables import (
 
 __all__ = ["CANONICAL_RESULTS", "ReportError", "build_report", "resolve_results"]
 
-#: the result folders the current numbers come from (benchmarks/README.md says why each)
-CANONICAL_RESULTS: dict[str, str] = {
-    "minigrid-om-1dlh": "benchmarks/results/bn-s27",
-    "fetch-pick-place": "benchmarks/results/deep-utd2-ln-ebp-rank",
-    "astoria-taxi": "benchmarks/results",
-}
+#: the result folders the current numbers come from: every domain's cells are ``benchmarks/results/<env_id>/
+#: <method>-s<seed>/``, the cells ``precondrl table ENV`` reads by default (benchmarks/README.md)
+CANONICAL_RESULTS: dict[str, str] = dict.fromkeys(("minigrid-om-1dlh", "fetch-pick-place", "astoria-taxi"),
+                                                  "benchmarks/results")
 TRACE_KINDS = ("fired", "autofired", "blocked", "illegal", "ambiguous")
 _ORDER = list(METHOD_LABELS)
 _MAX_CURVE_POINTS = 400
