@@ -23,7 +23,7 @@ from hypothesis.extra import numpy as hnp
 from toys import key_door_bn
 
 from precondrl import PreconditionBN, Predicate, State, StructuralAction, Subgoal
-from precondrl.core.bn import MAX_ACTIONS, BatchEvaluation, Evaluation, _is_int
+from precondrl.core.bn import MAX_ACTIONS, BatchEvaluation, Evaluation
 from precondrl.core.errors import (
     BNValidationError,
     ObservationError,
@@ -32,6 +32,7 @@ from precondrl.core.errors import (
     RuleSyntaxError,
 )
 from precondrl.core.rules import MAX_DEPTH, And, Const, Not, Or, Rule, Var, parse_rule
+from precondrl.core.spec import is_int as _is_int
 
 SCALE = float(os.environ.get("PRECONDRL_FUZZ_SCALE", "1"))
 PER_EXAMPLE = 2  # cases checked per hypothesis example (halves hypothesis's own cost per case; rule strings: 4)
