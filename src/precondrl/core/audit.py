@@ -1,4 +1,4 @@
-"""Audit recorded traces: re-check every event's rule from its own recorded values.
+r"""Audit recorded traces: re-check every event's rule from its own recorded values.
 
 A trace (``trace_<placement>.jsonl``, gzipped or not; see :mod:`precondrl.core.trace`) records,
 for each structural firing, block and override, the rules it concerned (``rules``: name -> text)
@@ -39,7 +39,7 @@ Example:
     >>> ev = {"step": 0, "episode": 0, "placement": "se", "kind": "autofired", "policy_action": 0,
     ...       "executed_action": 2, "structural": ["grab"], "legal": True, "rules": {"grab": "near & ~done"},
     ...       "values": {"near": True, "done": False}, "active_subgoal": "done", "blocked": []}
-    >>> _ = open(p, "w").write(json.dumps(ev) + "\\n")
+    >>> _ = open(p, "w").write(json.dumps(ev) + "\n")
     >>> a = audit_trace(p)
     >>> a.ok, a.counts["autofired"], a.illegal_firings
     (True, 1, 0)
@@ -106,6 +106,7 @@ class TraceAudit:
 
     @property
     def ok(self) -> bool:
+        """Whether the trace has no violation."""
         return self.n_violations == 0
 
 
@@ -118,10 +119,12 @@ class AuditReport:
 
     @property
     def ok(self) -> bool:
+        """Whether no trace has a violation."""
         return all(t.ok for t in self.traces)
 
     @property
     def exit_code(self) -> int:
+        """The CLI's exit status: 0 when :attr:`ok`, else 1."""
         return 0 if self.ok else 1
 
     def totals(self) -> dict[str, int]:
@@ -142,10 +145,12 @@ class AuditReport:
         return out
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-able data (``precondrl audit --json``): ok, totals, each trace's audit."""
         return {"ok": self.ok, "totals": self.totals(), "traces": [asdict(t) for t in self.traces],
                 "evals_without_trace": list(self.evals_without_trace)}
 
     def format_text(self) -> str:
+        """The report as text: a line per trace, its listed violations, then the totals."""
         lines = []
         for t in self.traces:
             match = {None: "no eval file", True: "counts match eval", False: "COUNTS DIFFER from eval"}[t.counts_match]
@@ -203,6 +208,7 @@ class _Rules:
         self._cache: dict[str, Rule] = {}
 
     def get(self, text: str) -> Rule:
+        """The parsed rule of ``text``."""
         rule = self._cache.get(text)
         if rule is None:
             rule = self._cache[text] = parse_rule(text)
@@ -227,132 +233,176 @@ def audit_trace(path: str | Path, *, holds: Mapping[str, str] | None = None, eva
     if not p.is_file():
         raise AuditError(f"no trace at {str(p)!r}; pass a trace_<placement>.jsonl[.gz] file or a run directory")
     placement = placement or _placement_of(p)
-    guard = GUARDED.get(placement or "")
-    holds = dict(holds or {})
-    rules = _Rules()
-    counts = dict.fromkeys(EVENT_KINDS, 0)
-    illegal_by: dict[str, int] = {}
-    violations: list[Violation] = []
-    n_viol = window_only = events = 0
-
-    def bad(line: int, msg: str) -> None:
-        nonlocal n_viol
-        n_viol += 1
-        if len(violations) < MAX_LISTED:
-            violations.append(Violation(line, msg))
-
+    ctx = _Context(p, placement, GUARDED.get(placement or ""), dict(holds or {}), _Rules())
+    tally = _Tally()
     for n, text in enumerate(trace_lines(p), start=1):
         if not text.strip():
             continue
-        events += 1
-        try:
-            e = json.loads(text)
-            kind, names, blocked = e["kind"], list(e["structural"]), list(e.get("blocked", []))
-            texts, values, recorded, where = dict(e["rules"]), dict(e["values"]), e["legal"], str(e["placement"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-            bad(n, f"malformed event ({type(err).__name__}: {err}); an event needs kind, structural, rules, values, "
-                   "legal and placement")
-            continue
-        if kind not in EVENT_KINDS:
-            bad(n, f"unknown kind {kind!r} (kinds are {', '.join(EVENT_KINDS)})")
-            continue
-        counts[kind] += 1
-        if blocked and kind != "blocked":
-            counts["blocked"] += 1
-        if guard is not None and where != guard:
-            bad(n, f"an event of placement {where!r} in a {placement} trace (expected {guard!r})")
-        compound = isinstance(e.get("policy_action"), list)
-        legal: dict[str, bool] = {}
-        hold_only: dict[str, bool] = {}
-        ok = True
-        for name in dict.fromkeys(names + blocked):
-            if name not in texts:
-                bad(n, f"{kind} event names {name!r} but records no rule for it")
-                ok = False
-                continue
-            try:
-                rule = rules.get(texts[name])
-                value = rule.evaluate(values)
-                if compound:
-                    if name not in holds:
-                        raise AuditError(
-                            f"{str(p)!r} line {n}: {name!r} is a compound (slot) action, and a slot firing is legal "
-                            f"where its rule or its hold condition holds, but no hold rule is known for it: pass "
-                            f"holds={{{name!r}: '...'}} (--hold {name}=RULE), or keep the run's config.json beside the "
-                            "trace so that the domain's slot is looked up")
-                    held = rules.get(holds[name]).evaluate(values)
-                    hold_only[name] = held and not value
-                    value = value or held
-            except RuleSyntaxError as err:
-                bad(n, f"rule of {name!r} does not parse: {err}")
-                ok = False
-                continue
-            except KeyError as err:
-                bad(n, f"rule of {name!r} reads {err.args[0]!r}, which the event's values do not record")
-                ok = False
-                continue
-            legal[name] = value
-        if not ok:
-            continue
-        if kind in ("fired", "autofired", "illegal"):
-            wrong = [x for x in names if not legal[x]]
-            if kind == "illegal" and not wrong:
-                bad(n, f"recorded as an illegal firing of {names}, but its rule held on the recorded values")
-            if kind != "illegal" and wrong:
-                if compound and placement in LEARNED + ("baseline",) and recorded is True:
-                    window_only += 1  # legal through the slot window, which the trace does not record
-                    wrong = []
-                else:
-                    bad(n, f"{kind} {wrong} with rule(s) false on the recorded values "
-                           f"({'; '.join(f'{x}: {texts[x]!r}' for x in wrong)})")
-            if wrong:
-                illegal_by[where] = illegal_by.get(where, 0) + 1
-                if (guard is not None or where in ("sv", "se")) and kind == "illegal":
-                    bad(n, f"an illegal firing of {wrong} under {where.upper()}, which never fires an illegal action")
-            expect = kind != "illegal"
-            if recorded is not expect:
-                bad(n, f"{kind} event records legal={recorded!r}; its kind means legal={expect}")
-        elif kind == "blocked":
-            wrong = [x for x in blocked or names if legal[x]]
-            if wrong:
-                bad(n, f"blocked {wrong}, whose rule held on the recorded values")
-        elif kind == "ambiguous":
-            wrong = [x for x in names if not legal[x]]
-            if wrong:
-                bad(n, f"ambiguous between {names}, but {wrong} were illegal on the recorded values")
-        if blocked and kind == "autofired":
-            wrong = [x for x in blocked if legal[x]]
-            if wrong:
-                bad(n, f"blocked {wrong} (replaced by an auto-firing), whose rule held on the recorded values")
+        tally.events += 1
+        _audit_event(n, text, ctx, tally)
+    ev_file, eval_counts, match = _check_eval_file(p, eval_path, ctx, tally)
+    return TraceAudit(path=str(p), placement=placement, events=tally.events, counts=tally.counts,
+                      illegal_firings=sum(tally.illegal_by.values()), illegal_by_placement=tally.illegal_by,
+                      window_only=tally.window_only, eval_file=None if ev_file is None else str(ev_file),
+                      eval_counts=eval_counts, counts_match=match, n_violations=tally.n_viol,
+                      violations=tuple(tally.violations))
 
+
+@dataclass(frozen=True)
+class _Context:
+    """What :func:`audit_trace` audits every event of one trace against."""
+
+    path: Path
+    placement: str | None
+    guard: str | None  # "sv" or "se" for a guarded placement's trace, else None
+    holds: dict[str, str]
+    rules: _Rules
+
+
+class _Tally:
+    """What :func:`audit_trace` accumulates over the lines of one trace."""
+
+    def __init__(self) -> None:
+        self.counts = dict.fromkeys(EVENT_KINDS, 0)
+        self.illegal_by: dict[str, int] = {}
+        self.violations: list[Violation] = []
+        self.n_viol = 0
+        self.window_only = 0
+        self.events = 0
+
+    def bad(self, line: int, msg: str) -> None:
+        """Count a violation at ``line`` (0: the eval file), listing the first :data:`MAX_LISTED`."""
+        self.n_viol += 1
+        if len(self.violations) < MAX_LISTED:
+            self.violations.append(Violation(line, msg))
+
+
+def _audit_event(n: int, text: str, ctx: _Context, tally: _Tally) -> None:
+    """Audit the event on line ``n``: parse it, count its kind, re-check its rules."""
+    try:
+        e = json.loads(text)
+        kind, names, blocked = e["kind"], list(e["structural"]), list(e.get("blocked", []))
+        texts, values, recorded, where = dict(e["rules"]), dict(e["values"]), e["legal"], str(e["placement"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        tally.bad(n, f"malformed event ({type(err).__name__}: {err}); an event needs kind, structural, rules, values, "
+                     "legal and placement")
+        return
+    if kind not in EVENT_KINDS:
+        tally.bad(n, f"unknown kind {kind!r} (kinds are {', '.join(EVENT_KINDS)})")
+        return
+    tally.counts[kind] += 1
+    if blocked and kind != "blocked":
+        tally.counts["blocked"] += 1
+    if ctx.guard is not None and where != ctx.guard:
+        tally.bad(n, f"an event of placement {where!r} in a {ctx.placement} trace (expected {ctx.guard!r})")
+    compound = isinstance(e.get("policy_action"), list)
+    legal = _legality(n, kind, names + blocked, texts, values, compound, ctx, tally)
+    if legal is None:
+        return
+    if kind in ("fired", "autofired", "illegal"):
+        _check_firing(n, kind, names, texts, recorded, where, legal, compound, ctx, tally)
+    elif kind == "blocked":
+        wrong = [x for x in blocked or names if legal[x]]
+        if wrong:
+            tally.bad(n, f"blocked {wrong}, whose rule held on the recorded values")
+    elif kind == "ambiguous":
+        wrong = [x for x in names if not legal[x]]
+        if wrong:
+            tally.bad(n, f"ambiguous between {names}, but {wrong} were illegal on the recorded values")
+    if blocked and kind == "autofired":
+        wrong = [x for x in blocked if legal[x]]
+        if wrong:
+            tally.bad(n, f"blocked {wrong} (replaced by an auto-firing), whose rule held on the recorded values")
+
+
+def _legality(n: int, kind: str, names: list[str], texts: dict[str, str], values: dict[str, bool], compound: bool,
+              ctx: _Context, tally: _Tally) -> dict[str, bool] | None:
+    """Each named action's rule (or hold, for a compound one) on the recorded values; None if one cannot be read.
+
+    Raises:
+        AuditError: a compound action without a hold rule.
+    """
+    legal: dict[str, bool] = {}
+    ok = True
+    for name in dict.fromkeys(names):
+        if name not in texts:
+            tally.bad(n, f"{kind} event names {name!r} but records no rule for it")
+            ok = False
+            continue
+        try:
+            rule = ctx.rules.get(texts[name])
+            value = rule.evaluate(values)
+            if compound:
+                if name not in ctx.holds:
+                    raise AuditError(
+                        f"{str(ctx.path)!r} line {n}: {name!r} is a compound (slot) action, and a slot firing is legal "
+                        f"where its rule or its hold condition holds, but no hold rule is known for it: pass "
+                        f"holds={{{name!r}: '...'}} (--hold {name}=RULE), or keep the run's config.json beside the "
+                        "trace so that the domain's slot is looked up")
+                held = ctx.rules.get(ctx.holds[name]).evaluate(values)
+                value = value or held
+        except RuleSyntaxError as err:
+            tally.bad(n, f"rule of {name!r} does not parse: {err}")
+            ok = False
+            continue
+        except KeyError as err:
+            tally.bad(n, f"rule of {name!r} reads {err.args[0]!r}, which the event's values do not record")
+            ok = False
+            continue
+        legal[name] = value
+    return legal if ok else None
+
+
+def _check_firing(n: int, kind: str, names: list[str], texts: dict[str, str], recorded: Any, where: str,
+                  legal: dict[str, bool], compound: bool, ctx: _Context, tally: _Tally) -> None:
+    """A ``fired``/``autofired``/``illegal`` event: its kind and ``legal`` agree with its rules; count illegal firings."""
+    wrong = [x for x in names if not legal[x]]
+    if kind == "illegal" and not wrong:
+        tally.bad(n, f"recorded as an illegal firing of {names}, but its rule held on the recorded values")
+    if kind != "illegal" and wrong:
+        if compound and ctx.placement in LEARNED + ("baseline",) and recorded is True:
+            tally.window_only += 1  # legal through the slot window, which the trace does not record
+            wrong = []
+        else:
+            tally.bad(n, f"{kind} {wrong} with rule(s) false on the recorded values "
+                         f"({'; '.join(f'{x}: {texts[x]!r}' for x in wrong)})")
+    if wrong:
+        tally.illegal_by[where] = tally.illegal_by.get(where, 0) + 1
+        if (ctx.guard is not None or where in ("sv", "se")) and kind == "illegal":
+            tally.bad(n, f"an illegal firing of {wrong} under {where.upper()}, which never fires an illegal action")
+    expect = kind != "illegal"
+    if recorded is not expect:
+        tally.bad(n, f"{kind} event records legal={recorded!r}; its kind means legal={expect}")
+
+
+def _check_eval_file(p: Path, eval_path: str | Path | None, ctx: _Context,
+                     tally: _Tally) -> tuple[Path | None, dict[str, int] | None, bool | None]:
+    """The eval file compared (or None), its ``trace_counts`` and whether they equal the trace's counts."""
     ev_file: Path | None
     if eval_path is not None:
         ev_file = Path(eval_path)
     else:
-        ev_file = p.parent / f"eval_{placement}.json" if placement else None
+        ev_file = p.parent / f"eval_{ctx.placement}.json" if ctx.placement else None
     eval_counts: dict[str, int] | None = None
     match: bool | None = None
-    if ev_file is not None and ev_file.is_file():
-        try:
-            tc = json.loads(ev_file.read_text()).get("trace_counts", {})
-        except json.JSONDecodeError as err:
-            bad(0, f"{ev_file.name} is not JSON ({err})")
-            tc = None
-        if tc is not None:
-            eval_counts = {k: int(tc.get(k, 0)) for k in EVENT_KINDS}
-            match = eval_counts == counts
-            if not match:
-                diff = {k: (counts[k], eval_counts[k]) for k in EVENT_KINDS if counts[k] != eval_counts[k]}
-                bad(0, f"event counts differ from {ev_file.name}'s trace_counts (trace, eval): {diff}")
-            if guard is not None and int(tc.get("slot_fire_ungrounded", 0)):
-                bad(0, f"{ev_file.name} counts {tc['slot_fire_ungrounded']} ungrounded slot firing steps under "
-                       f"{guard.upper()}")
-    else:
-        ev_file = None
-    return TraceAudit(path=str(p), placement=placement, events=events, counts=counts,
-                      illegal_firings=sum(illegal_by.values()), illegal_by_placement=illegal_by, window_only=window_only,
-                      eval_file=None if ev_file is None else str(ev_file), eval_counts=eval_counts, counts_match=match,
-                      n_violations=n_viol, violations=tuple(violations))
+    if ev_file is None or not ev_file.is_file():
+        return None, eval_counts, match
+    counts = tally.counts
+    try:
+        tc = json.loads(ev_file.read_text()).get("trace_counts", {})
+    except json.JSONDecodeError as err:
+        tally.bad(0, f"{ev_file.name} is not JSON ({err})")
+        tc = None
+    if tc is not None:
+        eval_counts = {k: int(tc.get(k, 0)) for k in EVENT_KINDS}
+        match = eval_counts == counts
+        if not match:
+            diff = {k: (counts[k], eval_counts[k]) for k in EVENT_KINDS if counts[k] != eval_counts[k]}
+            tally.bad(0, f"event counts differ from {ev_file.name}'s trace_counts (trace, eval): {diff}")
+        if ctx.guard is not None and int(tc.get("slot_fire_ungrounded", 0)):
+            tally.bad(0, f"{ev_file.name} counts {tc['slot_fire_ungrounded']} ungrounded slot firing steps under "
+                         f"{ctx.guard.upper()}")
+    return ev_file, eval_counts, match
 
 
 def _holds_beside(trace: Path, given: Mapping[str, str] | None) -> dict[str, str]:

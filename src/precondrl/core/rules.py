@@ -68,19 +68,25 @@ class Rule:
 
 @dataclass(frozen=True)
 class Const(Rule):
+    """``true`` or ``false``."""
+
     value: bool
 
     def names(self) -> frozenset[str]:
+        """No names: a constant reads nothing."""
         return frozenset()
 
     def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """The constant, whatever ``values`` holds."""
         return self.value
 
     def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """A closure returning the constant."""
         v = self.value
         return lambda bits: v
 
     def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """The constant for each of the N rows."""
         return np.full(bits.shape[0], self.value, dtype=bool)
 
     def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
@@ -92,19 +98,25 @@ class Const(Rule):
 
 @dataclass(frozen=True)
 class Var(Rule):
+    """A predicate or subgoal, by name."""
+
     name: str
 
     def names(self) -> frozenset[str]:
+        """The one name it reads."""
         return frozenset((self.name,))
 
     def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """The value of its name."""
         return bool(values[self.name])
 
     def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """A closure reading its bit."""
         i = index[self.name]
         return lambda bits: bool(bits[i])
 
     def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """Its column of ``bits``."""
         return bits[:, index[self.name]].astype(bool, copy=False)
 
     def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
@@ -116,19 +128,25 @@ class Var(Rule):
 
 @dataclass(frozen=True)
 class Not(Rule):
+    """``~child``."""
+
     child: Rule
 
     def names(self) -> frozenset[str]:
+        """The names the child reads."""
         return self.child.names()
 
     def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """The child's value, negated."""
         return not self.child.evaluate(values)
 
     def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """A closure negating the child's closure."""
         f = self.child.compile(index)
         return lambda bits: not f(bits)
 
     def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """The child's column, negated."""
         return ~self.child.evaluate_batch(bits, index)
 
     def _collect(self, values: Mapping[str, bool], seen: dict[str, bool]) -> None:
@@ -164,16 +182,21 @@ class _NAry(Rule):
 
 @dataclass(frozen=True)
 class And(_NAry):
+    """``c1 & c2 & ...``."""
+
     _symbol = "&"
 
     def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """True iff every child holds (stops at the first that does not)."""
         return all(c.evaluate(values) for c in self.children)
 
     def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """A closure that is true iff every child's closure is."""
         fs = tuple(c.compile(index) for c in self.children)
         return lambda bits: all(f(bits) for f in fs)
 
     def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """The children's columns, and-ed."""
         out = self.children[0].evaluate_batch(bits, index).copy()
         for c in self.children[1:]:
             out &= c.evaluate_batch(bits, index)
@@ -185,16 +208,21 @@ class And(_NAry):
 
 @dataclass(frozen=True)
 class Or(_NAry):
+    """``c1 | c2 | ...``."""
+
     _symbol = "|"
 
     def evaluate(self, values: Mapping[str, bool]) -> bool:
+        """True iff some child holds (stops at the first that does)."""
         return any(c.evaluate(values) for c in self.children)
 
     def compile(self, index: Mapping[str, int]) -> Callable[[Bits], bool]:
+        """A closure that is true iff some child's closure is."""
         fs = tuple(c.compile(index) for c in self.children)
         return lambda bits: any(f(bits) for f in fs)
 
     def evaluate_batch(self, bits: np.ndarray, index: Mapping[str, int]) -> np.ndarray:
+        """The children's columns, or-ed."""
         out = self.children[0].evaluate_batch(bits, index).copy()
         for c in self.children[1:]:
             out |= c.evaluate_batch(bits, index)

@@ -70,6 +70,7 @@ class TraceEvent:
         return event
 
     def to_dict(self) -> dict[str, Any]:
+        """The event as a JSON-able dict (tuples as lists), one line of a JSON Lines trace."""
         d = asdict(self)
         d["structural"] = list(self.structural)
         d["blocked"] = list(self.blocked)
@@ -79,7 +80,9 @@ class TraceEvent:
 class Tracer(Protocol):
     """Anything that receives trace events."""
 
-    def record(self, event: TraceEvent) -> None: ...
+    def record(self, event: TraceEvent) -> None:
+        """Receive one event (called by the placement wrappers as it happens)."""
+        ...
 
 
 class MemoryTracer:
@@ -89,9 +92,11 @@ class MemoryTracer:
         self.events: list[TraceEvent] = []
 
     def record(self, event: TraceEvent) -> None:
+        """Append ``event`` to :attr:`events`."""
         self.events.append(event)
 
     def counts(self) -> Counter[str]:
+        """How many events of each kind were recorded."""
         return Counter(e.kind for e in self.events)
 
 
@@ -111,6 +116,11 @@ class JsonlTracer:
         self._fh: IO[str] | None = self.path.open("a", encoding="utf-8")
 
     def record(self, event: TraceEvent) -> None:
+        """Write ``event`` as one JSON line.
+
+        Raises:
+            ValueError: the tracer is closed.
+        """
         if self._fh is None:
             raise ValueError(f"JsonlTracer({str(self.path)!r}) is closed")
         self._fh.write(json.dumps(event.to_dict()) + "\n")
@@ -119,6 +129,7 @@ class JsonlTracer:
         return self  # a sink is shared, never copied (gymnasium's RecordConstructorArgs deep-copies kwargs)
 
     def close(self) -> None:
+        """Close the file (idempotent); later :meth:`record` calls raise."""
         if self._fh is not None:
             self._fh.close()
             self._fh = None
