@@ -301,6 +301,7 @@ class ScriptedPickPlace:
         self._closing = False
 
     def __call__(self, obs: Any, env: gym.Env[Any, Any]) -> np.ndarray:
+        """The action for ``obs``: move the gripper to the cube, close it, carry the cube to the goal."""
         v = env.get_wrapper_attr("evaluation").values()
         x = _o(obs)
         grip, blk = x[0:3], x[3:6]

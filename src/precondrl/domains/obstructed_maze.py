@@ -120,8 +120,11 @@ _CORNERS = np.array([0, 2, 4, 6])
 
 
 def _simple(p: np.ndarray) -> np.ndarray:
-    """Whether passable 8-cycles ``p`` (..., 8) make the front cell "simple": its passable
-    4-neighbours form one run around the cycle, so every path through it can go around it."""
+    """Whether passable 8-cycles ``p`` (..., 8) make the front cell "simple".
+
+    Simple: its passable 4-neighbours form one run around the cycle, so every path through it can
+    go around it.
+    """
     prev, nxt = np.roll(p, 1, axis=-1), np.roll(p, -1, axis=-1)
     runs = (p & ~prev).sum(axis=-1)
     runs = np.where(p.all(axis=-1), 1, runs)
@@ -335,6 +338,7 @@ class FlatObservation(gym.ObservationWrapper[np.ndarray, Any, Any], gym.utils.Re
         self._cap = np.tile(np.array([10, 5, 2], dtype=np.uint8), 49)
 
     def observation(self, observation: Any) -> np.ndarray:
+        """MiniGrid's Dict observation one-hot encoded as a float vector (precondition bits appended)."""
         out = np.zeros(self.base_dim + self.n_precond, dtype=np.float32)
         out[self._base + np.minimum(observation["image"].reshape(147), self._cap)] = 1.0
         out[980 + int(observation["direction"])] = 1.0
@@ -429,6 +433,7 @@ class ScriptedSolver:
         self._rng = np.random.default_rng(seed)
 
     def __call__(self, obs: Any, env: gym.Env[Any, Any]) -> int:
+        """The next action of the scripted solution, read from the unwrapped env's grid."""
         from minigrid.core.world_object import Ball, Box, Door, Key
 
         u: Any = env.unwrapped

@@ -14,6 +14,18 @@ ENV = "minigrid-om-1dlh"
 
 def demo(steps: int = 150_000, episodes: int = 100, out: str = "runs/demo",
          agent_overrides: dict[str, object] | None = None) -> dict[str, float]:
+    """Train SE for ``steps`` steps, evaluate it on ``episodes`` fresh seeds beside two random references, print all.
+
+    Args:
+        steps: SE training steps (PPO+RND navigates, the BN fires the structural actions).
+        episodes: evaluation episodes per row, on the same fresh seeds.
+        out: where the run (``se-s0``, replaced if present) and the BN picture are written.
+        agent_overrides: agent config fields to override (``--set``).
+
+    Returns:
+        Success rates: ``se`` (the trained policy), ``random_se`` (random navigation under SE) and
+        ``random_raw`` (a random policy on the unwrapped env).
+    """
     dom = get_domain(ENV)
     root = Path(out)
     run = root / "se-s0"

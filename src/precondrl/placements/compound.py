@@ -92,6 +92,7 @@ class SlotGate:
         self.timer = 0
 
     def reset(self) -> None:
+        """Close the window (a new episode starts with no firing to extend)."""
         self.timer = 0
 
     def decide(self, ev: Evaluation) -> tuple[bool, str]:
@@ -149,6 +150,11 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
 
     @property
     def evaluation(self) -> Evaluation:
+        """The BN's evaluation of the current observation.
+
+        Raises:
+            gym.error.ResetNeeded: before the first ``reset()``.
+        """
         if self._ev is None:
             raise gym.error.ResetNeeded("call reset() before reading the BN evaluation")
         return self._ev
@@ -179,6 +185,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         return a, ("fired" if allowed else "illegal") if starts else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset the env, the BN's latches and the slot window, and evaluate the first observation."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._reset_seed = seed
         self.bn.reseed(seed)
@@ -192,6 +199,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step with the slot set by the placement (:meth:`to_env_action`), trace the firing, evaluate the next observation."""
         ev = self._ev
         if ev is None:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -233,6 +241,7 @@ class CompoundVerifier(CompoundObserver):
     placement = "sv"
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        """The policy's action with the slot set by the gate, and the event kind (a block, or a firing's start)."""
         a = self._check(action, self._full_dim).copy()
         asked = self.slot.fires(float(a[self.slot.index]))
         a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
@@ -257,6 +266,7 @@ class CompoundEnforcer(CompoundObserver):
         self.action_space = gym.spaces.Box(space.low[keep], space.high[keep], dtype=np.float32)  # type: ignore[attr-defined]
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        """The policy's motion with the slot the gate sets inserted (motion zeroed while ``still`` fires), and the event kind."""
         motion = self._check(action, self._full_dim - 1)
         a = np.empty(self._full_dim, dtype=np.float32)
         a[self._keep] = 0.0 if self.slot.still and reason in ("rule", "window") else motion

@@ -66,6 +66,7 @@ class CompoundLearner(CompoundEnforcer):
         self.losses: list[float] = []
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
+        """The policy's motion with the slot set by the head P_psi (trained on the BN's label while ``training``)."""
         import torch
 
         motion = self._check(action, self._full_dim - 1)

@@ -37,6 +37,7 @@ class SLLabeler:
         self._cache: dict[int, int] = {}
 
     def __call__(self, ev: Evaluation) -> int:
+        """The label of ``ev`` (memoised per :attr:`Evaluation.key`)."""
         hit = self._cache.get(ev.key)
         if hit is None:
             cand = self._gate.candidates(ev)

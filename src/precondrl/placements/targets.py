@@ -77,14 +77,17 @@ class SubgoalTargets(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructo
         return lambda a, d: np.linalg.norm(a - d, axis=-1) < threshold
 
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any) -> np.ndarray:
+        """0 where the achieved goal is ``within`` the desired one, else -1 (HER relabels through this)."""
         hit = self.within(np.asarray(achieved_goal), np.asarray(desired_goal))
         return np.asarray(hit).astype(np.float32) - 1.0
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset the env; the first observation's desired goal is the active subgoal's target."""
         obs, info = self.env.reset(**kwargs)
         return self._rewrite(obs), info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env; the goal is rewritten to the active subgoal's target and the reward recomputed for it."""
         obs, _, terminated, truncated, info = self.env.step(action)
         obs = self._rewrite(obs)
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))

@@ -11,7 +11,7 @@
   ``max_steps`` moves (default: the number of nodes), and reports whether it arrived. Remaining
   ties are broken by slot order.
 * :func:`greedy_reference`: the issue's reference measurement (uniform node pairs, one leg each).
-* :func:`vin_reference_policy`: the value-iteration net (:class:`~precondrl.agents.gnn.GoalVIN`)
+* :func:`vin_reference_policy`: the value-iteration net (:class:`~precondrl.agents.goal_vin.GoalVIN`)
   with no learning, as a reference for the GoalVIN variants: ``"untrained"`` keeps the move costs
   of its initialisation, ``"lengths"`` sets them to the edge lengths (its backups are then
   Bellman-Ford, and it drives Dijkstra's routes).
@@ -37,7 +37,8 @@ from precondrl.domains.astoria.env import DELIVERED, DEST, IN_TAXI, PAX, TAXI
 from precondrl.domains.astoria.metrics import RoutingMetrics, summarize
 
 if TYPE_CHECKING:
-    from precondrl.agents.gnn import GoalVIN, QTablePolicy
+    from precondrl.agents.goal_vin import GoalVIN
+    from precondrl.domains.astoria.gnn_policy import QTablePolicy
 
 __all__ = [
     "EpisodeResult",
@@ -112,7 +113,8 @@ def greedy_route(
 
     Args:
         network: the street network.
-        source, target: node ids.
+        source: the start node's id.
+        target: the goal node's id.
         max_steps: move cap; default ``network.n_nodes``.
         fallback: what to do when every out-neighbour was visited: ``"closest"`` or ``"least_visited"``.
     """
@@ -172,6 +174,7 @@ class _EnvPolicy:
         return None
 
     def __call__(self, obs: np.ndarray) -> int:
+        """The env action for ``obs``: a legal pickup/dropoff (with ``structural``), else :meth:`move`."""
         o = np.asarray(obs)
         if self.structural:
             a = self._structural_action(o)
@@ -180,6 +183,7 @@ class _EnvPolicy:
         return self.move(int(o[TAXI]), int(target_node(o)))
 
     def move(self, here: int, target: int) -> int:  # pragma: no cover - abstract
+        """The move slot to take from node index ``here`` towards node index ``target``."""
         raise NotImplementedError
 
 
@@ -208,11 +212,13 @@ class GreedyPolicy(_EnvPolicy):
         self.reset()
 
     def reset(self) -> None:
+        """Forget the visits (a new episode)."""
         self._target: int | None = None
         self._visits: dict[int, int] = {}
         self._last: int | None = None
 
     def move(self, here: int, target: int) -> int:
+        """The greedy move slot from ``here`` towards ``target`` (visits counted per leg)."""
         if target != self._target:  # a new leg: forget the visits
             self._target, self._visits, self._last = target, {}, None
         if here != self._last:
@@ -227,6 +233,7 @@ class ShortestPathPolicy(_EnvPolicy):
     """Follow Dijkstra's next hop to the current target: ``policy(obs) -> move slot``."""
 
     def move(self, here: int, target: int) -> int:
+        """The move slot of Dijkstra's next hop from ``here`` to ``target`` (0 once there)."""
         if here == target:
             return 0
         net = self.network
@@ -285,7 +292,8 @@ def _edge_length_vin() -> type[GoalVIN]:
     """:class:`GoalVIN` whose move costs are the edge lengths (defined on first use: torch is optional)."""
     import torch
 
-    from precondrl.agents.gnn import GoalVIN, GraphTensors
+    from precondrl.agents.goal_vin import GoalVIN
+    from precondrl.agents.graph_tensors import GraphTensors
 
     class EdgeLengthVIN(GoalVIN):
         """A :class:`GoalVIN` that costs every move its edge length (in ``cost_unit`` metres).
@@ -310,10 +318,10 @@ def vin_reference_policy(
     backup: str = "gather",
     cost_unit: float = 100.0,
 ) -> QTablePolicy:
-    """A :class:`~precondrl.agents.gnn.GoalVIN` that was never trained, as a greedy env policy.
+    """A :class:`~precondrl.agents.goal_vin.GoalVIN` that was never trained, as a greedy env policy.
 
     ``policy(obs) -> move slot``, like :class:`ShortestPathPolicy` (drive it under SE). The net is
-    built exactly as :class:`~precondrl.agents.gnn.GNNHERTrainer` builds its online net for
+    built exactly as :class:`~precondrl.domains.astoria.gnn_trainer.GNNHERTrainer` builds its online net for
     ``arch="vin"`` (``torch.manual_seed(seed)``, then ``GoalVIN(hidden, iterations, backup=backup)``),
     inside a forked torch RNG so the caller's stream is left alone.
 
@@ -324,7 +332,9 @@ def vin_reference_policy(
             learning: Bellman-Ford, so it drives shortest routes once ``iterations`` covers the
             longest one in moves, 57 on Astoria).
         seed: the torch seed of the initialisation (a training run's ``seed``).
-        hidden, iterations, backup: GoalVIN's arguments (a run's ``hidden``, ``iterations``, ``vin_backup``).
+        hidden: GoalVIN's hidden width (a run's ``hidden``).
+        iterations: GoalVIN's backups per forward pass (a run's ``iterations``).
+        backup: GoalVIN's backup implementation (a run's ``vin_backup``).
         cost_unit: metres per cost unit (a run's ``cost_unit``).
 
     Raises:
@@ -333,7 +343,9 @@ def vin_reference_policy(
     """
     import torch
 
-    from precondrl.agents.gnn import GoalVIN, GraphTensors, QTablePolicy
+    from precondrl.agents.goal_vin import GoalVIN
+    from precondrl.agents.graph_tensors import GraphTensors
+    from precondrl.domains.astoria.gnn_policy import QTablePolicy
 
     if costs not in VIN_COSTS:
         raise ValueError(f"costs must be 'untrained' or 'lengths', got {costs!r}")

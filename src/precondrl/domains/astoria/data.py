@@ -341,6 +341,7 @@ class StreetNetwork:
     # ------------------------------------------------------------------ structure
     @property
     def n_nodes(self) -> int:
+        """How many nodes the network has."""
         return len(self.nodes)
 
     @property
@@ -665,9 +666,11 @@ class NodeSplit:
     seed: int | None
 
     def is_train_trip(self, trip: Trip) -> bool:
+        """Whether both of ``trip``'s endpoints (passenger, destination) are training nodes."""
         return trip.passenger in self.train and trip.destination in self.train
 
     def is_eval_trip(self, trip: Trip) -> bool:
+        """Whether both of ``trip``'s endpoints (passenger, destination) are held-out nodes."""
         return trip.passenger in self.held_out and trip.destination in self.held_out
 
 

@@ -206,6 +206,7 @@ class TaxiRoutingEnv(gym.Env[np.ndarray, int]):
 
     @property
     def taxi_node(self) -> Hashable:
+        """The id of the node the taxi is at."""
         return self.network.nodes[self._taxi]
 
     @property
@@ -256,6 +257,7 @@ class TaxiRoutingEnv(gym.Env[np.ndarray, int]):
         return self._obs(), self._info()
 
     def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Move along a slot's edge, or pick up / drop off; see the module docstring for rewards and ends."""
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._done:
