@@ -1,4 +1,4 @@
-"""GNN + HER navigation agent on the small zone-7 street graph (fast)."""
+"""The message-passing GNN and the taxi's GNN + HER trainer on the small zone-7 street graph (fast)."""
 
 from __future__ import annotations
 
@@ -10,20 +10,14 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("networkx")
 
-from precondrl.agents.gnn import (  # noqa: E402
-    CHECKPOINT,
-    GNNConfigError,
-    GNNHERConfig,
-    GNNHERTrainer,
-    GoalGNN,
-    GoalVIN,
-    GraphTensors,
-    HERReplay,
-    QTablePolicy,
-    vin_values,
-)
+from precondrl.agents.goal_gnn import GoalGNN  # noqa: E402
+from precondrl.agents.goal_replay import HERReplay  # noqa: E402
+from precondrl.agents.graph_tensors import GNNConfigError, GraphTensors  # noqa: E402
 from precondrl.domains.astoria import load_network, make_env, make_eval_trips, run_episode  # noqa: E402
 from precondrl.domains.astoria.experiment import evaluate_policy, evaluate_trainer  # noqa: E402
+from precondrl.domains.astoria.gnn_config import GNNHERConfig  # noqa: E402
+from precondrl.domains.astoria.gnn_policy import QTablePolicy  # noqa: E402
+from precondrl.domains.astoria.gnn_trainer import CHECKPOINT, GNNHERTrainer  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -78,28 +72,6 @@ def test_truncated_backprop_keeps_the_values_and_trains_every_part(graph):
         GoalGNN(8, 3, grad_iterations=4)
 
 
-def test_vin_values_are_the_best_routes_under_its_learned_costs(net, graph):
-    import networkx as nx
-
-    torch.manual_seed(0)
-    m = GoalVIN(8, iterations=net.n_nodes)  # enough backups for every route of the graph
-    with torch.no_grad():
-        c_hat = m.move_costs(graph).numpy()
-        v = m.node_values(graph, [4, 9]).numpy()
-        q = m.q_values(graph, [4]).numpy()
-    dg = nx.DiGraph()
-    for i in range(net.n_nodes):
-        for k in range(net.degree[i]):
-            dg.add_edge(i, int(net.neighbors[i, k]), w=float(c_hat[i, k]))
-    for row, goal in enumerate((4, 9)):
-        dist = nx.single_source_dijkstra_path_length(dg.reverse(), goal, weight="w")
-        assert np.allclose(v[row], [-dist[i] for i in range(net.n_nodes)], atol=1e-4)
-    assert (c_hat[graph.mask.numpy()] > 0).all()
-    assert np.isinf(q[0][~graph.mask.numpy()]).all() and q.shape == (1, net.n_nodes, net.max_degree)
-    with pytest.raises(GNNConfigError, match="arch"):
-        GNNHERConfig(arch="transformer").validate()
-
-
 def test_features_are_geometric_only(graph):
     # node inputs: 5 static + 4 goal-relative; nothing depends on shortest paths
     assert graph.static.shape[1] == GraphTensors.n_static
@@ -129,63 +101,6 @@ def test_bad_inputs_raise(graph):
         r.sample(np.random.default_rng(0), 2)
     with pytest.raises(GNNConfigError):
         r.add_episode([0, 1], [0], [1, 2], [3, 3])
-
-
-# ------------------------------------------------------------------ HER
-def test_her_future_relabelling_is_correct():
-    n = 10
-    pool = np.ones(n, dtype=bool)
-    pool[[7]] = False  # a "held-out" node: never a relabelled goal
-    r = HERReplay(100, n, goal_pool=pool)
-    # episode A: 0 -> 1 -> 2 -> 7 -> 3 (goal 9 never reached); episode B: 4 -> 5 -> 6 (goal 6)
-    r.add_episode([0, 1, 2, 7], [0, 0, 0, 0], [1, 2, 7, 3], [9, 9, 9, 9])
-    r.add_episode([4, 5], [1, 1], [5, 6], [6, 6])
-    rng = np.random.default_rng(0)
-    achieved_a = {0: [1, 2, 3], 1: [2, 3], 2: [3], 7: [3]}  # node -> future achieved goals in the pool
-    for _ in range(50):
-        b = r.sample(rng, 4, her_ratio=1.0, uniform_per_goal=0)
-        assert b.n_relabelled == 4
-        for g, nodes, nxt in zip(b.goals, b.node, b.nxt, strict=True):
-            assert pool[g]
-            start = int(nodes[0])
-            if start in achieved_a:
-                assert g in achieved_a[start]
-            else:
-                assert start in (4, 5) and g in (5, 6)
-            # the HER segment is contiguous and ends exactly where the goal is achieved
-            assert nxt[-1] == g
-            assert (nodes[1:] == nxt[:-1]).all()
-    b = r.sample(rng, 8, her_ratio=0.0, uniform_per_goal=3)
-    assert b.n_relabelled == 0 and set(b.goals) <= {9, 6}
-    assert all(len(x) >= 3 for x in b.node)
-
-
-def test_replay_ring_overwrites_oldest():
-    r = HERReplay(5, 10)
-    r.add_episode([0, 1, 2], [0, 0, 0], [1, 2, 3], [3, 3, 3])
-    r.add_episode([4, 5, 6], [0, 0, 0], [5, 6, 7], [7, 7, 7])
-    assert len(r) == 5 and r.total == 6
-    b = r.sample(np.random.default_rng(1), 20, her_ratio=1.0, uniform_per_goal=0)
-    for nodes in b.node:
-        assert 0 not in nodes  # the oldest transition is gone
-
-
-def test_replay_reach_flags_segments_that_end_on_their_goal_and_sweep_returns_every_move():
-    r = HERReplay(100, 10, 3)
-    r.add_episode([0, 1, 2], [0, 2, 1], [1, 2, 3], [9, 9, 9])  # goal 9 never reached
-    r.add_episode([4, 5], [1, 1], [5, 6], [6, 6])  # reached
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        b = r.sample(rng, 4, her_ratio=1.0, uniform_per_goal=0, sweep=True)
-        for g, nodes, nxt, reach in zip(b.goals, b.node, b.nxt, b.reach, strict=True):
-            assert reach > 0 and nxt[reach - 1] == g  # relabelled: the stretch ends on its goal
-            swept = set(zip(nodes[reach:].tolist(), nxt[reach:].tolist(), strict=True))
-            assert swept == {(0, 1), (1, 2), (2, 3), (4, 5), (5, 6)}
-    b = r.sample(rng, 20, her_ratio=0.0, uniform_per_goal=1)
-    for g, reach in zip(b.goals, b.reach, strict=True):
-        assert (reach > 0) == (g == 6)  # only the episode that reached its goal is a return bound
-    r.add_episode([0], [4], [7], [9])  # a slot past the declared width grows the move table
-    assert (0, 4, 7) in set(zip(*(a.tolist() for a in r.moves()), strict=True))
 
 
 def test_return_bound_lifts_td_targets_to_the_real_return(net):
@@ -313,64 +228,6 @@ def test_trained_policy_drives_an_se_episode(net):
     env = make_env("se", graph=net)
     res = run_episode(env, tr.policy, seed=0)
     assert res.steps >= 1
-
-
-@pytest.mark.parametrize("backup", ["pyg", "gather"])
-def test_vin_early_fixed_point_keeps_values_and_gradients_of_every_iteration(graph, backup):
-    torch.manual_seed(1)
-    full = GoalVIN(8, iterations=graph.n_nodes, backup=backup, implicit_grad=False)
-    ref = GoalVIN(8, iterations=graph.n_nodes, backup="pyg", implicit_grad=False)
-    ref.load_state_dict(full.state_dict())
-    goals = [3, 11, 20]
-    v = full.node_values(graph, goals)
-    assert 0 < full.last_iterations < graph.n_nodes  # it stopped at the fixed point
-    grads = torch.autograd.grad(v.sum(), list(full.parameters()))
-    # the same net without the early stop: one more backup changes nothing, gradients included
-    ref_v = ref.node_values(graph, goals)
-    ref_v = ref.backup(ref_v.T, graph.value_edge_index,
-                       ref.move_costs(graph)[graph.move_src, graph.move_slot][:, None]).T.masked_fill(
-        torch.nn.functional.one_hot(torch.tensor(goals), graph.n_nodes).bool(), 0.0)
-    ref_grads = torch.autograd.grad(ref_v.sum(), list(ref.parameters()))
-    torch.testing.assert_close(v, ref_v)
-    for a, b in zip(grads, ref_grads, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-    with pytest.raises(GNNConfigError, match="backup"):
-        GoalVIN(8, backup="sparse")
-
-
-def test_vin_fixed_point_gradient_equals_backprop_through_the_backups(graph):
-    torch.manual_seed(2)
-    implicit = GoalVIN(8, iterations=graph.n_nodes)
-    unrolled = GoalVIN(8, iterations=graph.n_nodes, implicit_grad=False)
-    unrolled.load_state_dict(implicit.state_dict())
-    goals = [0, 5, 17, 30]
-    weights = torch.randn(len(goals), graph.n_nodes)  # an arbitrary downstream loss
-    grads = []
-    for m in (implicit, unrolled):
-        q = m.q_values(graph, goals)
-        loss = (m.node_values(graph, goals) * weights).sum() + q[q.isfinite()].sum()
-        grads.append(torch.autograd.grad(loss, list(m.cost_net.parameters())))
-    for a, b in zip(*grads, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
-    with torch.no_grad():
-        torch.testing.assert_close(implicit.node_values(graph, goals), unrolled.node_values(graph, goals))
-
-
-def test_vin_values_of_two_nets_in_one_loop_match_each_net_alone(graph):
-    torch.manual_seed(3)
-    online, target = GoalVIN(8, iterations=graph.n_nodes), GoalVIN(8, iterations=graph.n_nodes)
-    target.requires_grad_(False)
-    goals = [2, 7, 40]
-    v, v_t = vin_values(graph, goals, [online, target])
-    alone = online.node_values(graph, goals)
-    torch.testing.assert_close(v, alone)
-    with torch.no_grad():
-        torch.testing.assert_close(v_t, target.node_values(graph, goals))
-    assert v.requires_grad and not v_t.requires_grad
-    g_joint = torch.autograd.grad(v.sum(), list(online.cost_net.parameters()))
-    g_alone = torch.autograd.grad(alone.sum(), list(online.cost_net.parameters()))
-    for a, b in zip(g_joint, g_alone, strict=True):
-        torch.testing.assert_close(a, b)
 
 
 @pytest.mark.parametrize("placement", ["se", "sl"])

@@ -10,10 +10,13 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("networkx")
 
-from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GraphTensors, QTablePolicy  # noqa: E402
+from precondrl.agents.graph_tensors import GNNConfigError, GraphTensors  # noqa: E402
 from precondrl.agents.metric_gnn import INPUTS, GoalMetricGNN, GoalRefinedMetricGNN  # noqa: E402
 from precondrl.domains.astoria import make_eval_trips  # noqa: E402
 from precondrl.domains.astoria.experiment import evaluate_policy  # noqa: E402
+from precondrl.domains.astoria.gnn_config import GNNHERConfig  # noqa: E402
+from precondrl.domains.astoria.gnn_policy import QTablePolicy  # noqa: E402
+from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer  # noqa: E402
 
 
 def _trained_like(model: GoalMetricGNN) -> GoalMetricGNN:

@@ -250,7 +250,8 @@ def _toy_ppo(tmp_path: Path) -> tuple[Path, Callable[[Path], None]]:
 
 def _toy_gnn(tmp_path: Path) -> tuple[Path, Callable[[Path], None]]:
     pytest.importorskip("networkx")
-    from precondrl.agents.gnn import GNNHERConfig, GNNHERTrainer
+    from precondrl.domains.astoria.gnn_config import GNNHERConfig
+    from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 
     cfg = dict(graph="astoria-zone7", steps=300, hidden=8, iterations=4, n_envs=2, learning_starts=100, train_every=64,
                goals_per_batch=2, uniform_per_goal=16, buffer_size=2000, checkpoint_every=1000, log_every=1000)

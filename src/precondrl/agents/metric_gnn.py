@@ -17,7 +17,7 @@
   the untrained ``d`` is the straight-line distance: greedy moves on it are the memoryless geometric
   walker, which gets stuck on most trips (``vin_untrained``'s counterpart; a test pins it). The values are
   ``V(n | g) = -d(n, g)``, and ``Q(n, k | g) = -c(n, k) + V(nbr(n, k) | g)`` (the afterstate form of
-  :class:`~precondrl.agents.gnn.GoalValueNet`: ``c`` is the move's own reward, the env's, never a
+  :class:`~precondrl.agents.goal_gnn.GoalValueNet`: ``c`` is the move's own reward, the env's, never a
   sum over a route).
 
 What is learned is the embedding (and through it the values), by TD with HER alone: there is no
@@ -33,7 +33,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from precondrl.agents.gnn import GNNConfigError, GoalValueNet, GraphTensors
+from precondrl.agents.goal_gnn import GoalValueNet
+from precondrl.agents.graph_tensors import GNNConfigError, GraphTensors
 
 __all__ = ["INPUTS", "GoalMetricGNN", "GoalRefinedMetricGNN"]
 

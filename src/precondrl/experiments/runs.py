@@ -95,7 +95,8 @@ def _train_placement(placement: str, agent: str = "ppo_rnd") -> str:
 
 
 def _gnn_trainer(run: Path, config: dict[str, Any]) -> Any:
-    from precondrl.agents.gnn import GNNHERConfig, GNNHERTrainer
+    from precondrl.domains.astoria.gnn_config import GNNHERConfig
+    from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 
     cfg = GNNHERConfig(**{**config["agent_config"], "placement": config["placement"]})
     return GNNHERTrainer(cfg, run_dir=run / "agent")
@@ -180,7 +181,7 @@ def _build_agent(config: dict[str, Any], eval_placement: str | None = None) -> A
 
 def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) -> dict[str, Any]:
     if agent == "gnn_her":
-        from precondrl.agents.gnn import GNNHERConfig
+        from precondrl.domains.astoria.gnn_config import GNNHERConfig
 
         fields = GNNHERConfig.__dataclass_fields__
         bad = [k for k in overrides if k not in fields or k in ("placement", "seed", "steps")]

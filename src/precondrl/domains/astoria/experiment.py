@@ -27,9 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from precondrl.agents.gnn import GNNConfigError, GNNHERConfig, GNNHERTrainer, GNNPlacement
+from precondrl.agents.graph_tensors import GNNConfigError
 from precondrl.domains.astoria.baselines import GreedyPolicy, ShortestPathPolicy, run_episode
 from precondrl.domains.astoria.data import Trip, make_eval_trips
+from precondrl.domains.astoria.gnn_config import GNNHERConfig, GNNPlacement
+from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 from precondrl.domains.astoria.metrics import summarize
 
 __all__ = ["evaluate_policy", "evaluate_trainer", "reference_rows", "run_experiment"]

@@ -16,8 +16,9 @@ def plot_route(run_dir: Path, *, trip_index: int = 0, n_eval: int = 5000, eval_s
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from precondrl.agents.gnn import CONFIG, GNNHERConfig, GNNHERTrainer
     from precondrl.domains.astoria import dijkstra_trip_route, make_env, make_eval_trips, run_episode
+    from precondrl.domains.astoria.gnn_config import GNNHERConfig
+    from precondrl.domains.astoria.gnn_trainer import CONFIG, GNNHERTrainer
 
     cfg = GNNHERConfig(**json.loads((run_dir / CONFIG).read_text()))
     trainer = GNNHERTrainer(cfg, run_dir=run_dir, resume=True)
