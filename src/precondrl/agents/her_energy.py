@@ -119,6 +119,7 @@ class EnergyHerReplayBuffer(HerReplayBuffer):
         return valid / valid.sum() if total <= 0 else w / total
 
     def sample(self, batch_size: int, env: Any = None) -> DictReplayBufferSamples:  # type: ignore[override]
+        """``batch_size`` transitions, real and relabelled as HER splits them, from episodes drawn by energy."""
         # HerReplayBuffer.sample draws its indices uniformly inside the method (no hook); this is the
         # same split into real and relabelled transitions, with the indices drawn by energy.
         import torch as th

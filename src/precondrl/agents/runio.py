@@ -44,8 +44,10 @@ def _fsync(path: Path) -> None:
 
 
 def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    """``write(tmp)`` to a sibling temporary file, flush it, then move it over ``path``: an
-    interruption never leaves half a file (a leftover temporary file is overwritten next time)."""
+    """``write(tmp)`` to a sibling temporary file, flush it, then move it over ``path``.
+
+    An interruption never leaves half a file (a leftover temporary file is overwritten next time).
+    """
     tmp = _tmp(path)
     write(tmp)
     _fsync(tmp)
@@ -150,8 +152,10 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
 
 
 def truncate_metrics(path: Path, global_step: int, key: str = "global_step") -> None:
-    """Drop metric rows logged after the checkpoint a run resumes from (they will be trained again),
-    and a torn last line; the file is rewritten atomically, so a second interruption loses nothing."""
+    """Drop metric rows logged after the checkpoint a run resumes from (they will be trained again).
+
+    A torn last line goes too; the file is rewritten atomically, so a second interruption loses nothing.
+    """
     if not path.exists():
         return
     keep = [line for line, row in _metric_lines(path) if row.get(key, 0) <= global_step]
@@ -159,8 +163,11 @@ def truncate_metrics(path: Path, global_step: int, key: str = "global_step") -> 
 
 
 def dump_state(obj: Any, what: str) -> bytes | None:
-    """``obj`` (envs mid-episode, closures included) as bytes for a checkpoint, or None with a warning
-    when it cannot be pickled (a resume then restarts what ``what`` names instead of continuing it)."""
+    """``obj`` (envs mid-episode, closures included) as bytes for a checkpoint.
+
+    Returns None with a warning when it cannot be pickled (a resume then restarts what ``what``
+    names instead of continuing it).
+    """
     import pickle
     import warnings
 

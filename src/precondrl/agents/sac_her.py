@@ -1,82 +1,63 @@
-"""SAC + HER from stable-baselines3 for goal-conditioned compound-action envs (Fetch).
+"""SAC + HER from stable-baselines3 (or sbx) for goal-conditioned compound-action envs (Fetch).
 
-Every variant (baseline, SV, SE, SL) shares :class:`SACHERConfig`; the rows differ only in where
-the BN enters (the env wrapper). Two small hooks, no copied methods:
+Every row (baseline, SV, SE, SL) shares :class:`SACHERConfig`; the rows differ only in where the BN
+enters (the env wrapper). :class:`SACHERAgent` trains with HER ``future`` goals on ``n_envs`` envs,
+evaluates ``is_success`` at the final step of ``eval_episodes`` fresh seeded episodes every
+``eval_every`` env steps (:class:`_EvalCallback`, the learning curve in ``metrics.jsonl``) and
+checkpoints the model, its replay buffer and the buffer's action log as one commit
+(:class:`~precondrl.agents.runio.CheckpointFiles`). A resume reads the buffer's pickle or, without
+it, replays the action log (:mod:`precondrl.agents.action_log`).
 
-* :class:`ExecutedActionSAC` overrides SB3's ``_store_transition`` so the replay buffer holds the
-  action the env executed (``info["precond"]["executed_action"]``) whenever it has the policy's
-  own shape: a wrapper that overrides a dimension the policy chose (a mask on a 4-D policy's
-  gripper) must not leave the sampled value in the buffer. When the policy's action is narrower
-  than the env's (SE, SL: 3-D motion), the buffer keeps the policy's own action and the slot is
-  part of the env's dynamics.
-* ``backend="sbx"`` runs the same algorithm from sbx-rl (SB3's API on JAX; same HER buffer, same
-  hook): its jitted update runs ``gradient_steps`` steps in one call, which is where the speed comes
-  from (``train_freq = gradient_steps = 16`` keeps one gradient step per env step).
-* ``normalize_obs=True`` wraps the vector env in SB3's ``VecNormalize`` (observation and goals,
-  running mean/std, clipped at 5, the HER baselines' normaliser): the buffer keeps raw
-  observations, HER relabels them and normalises each sampled batch; evaluation normalises with the
-  frozen statistics, which are checkpointed beside the model (``vecnormalize.pkl``).
-* ``random_eps`` (default 0): with that probability per env step the action is uniform in the
-  action box, as in the HER baselines' DDPG; :class:`RandomActionMixin` overrides SB3's
-  ``_sample_action`` hook, so the buffer stores the random action actually taken. ``random_hold``
-  > 1 holds each random action for a random number of steps (temporally extended exploration).
-  Both are BN-free and apply to every row alike.
-* ``policy_ema`` (default 0: off): :class:`PolicyAverageMixin` keeps a Polyak average of the
-  actor's weights (decay ``policy_ema`` per gradient step) after each ``train`` call, and every
-  evaluation and :meth:`SACHERAgent.act` use it. Training is unchanged (exploration still samples
-  from the live actor), so the same seed gives the same trajectory with and without it; the curve
-  then also records the live actor's success (``success_eval_raw``). Why: a Fetch policy at lr 1e-3
-  can swing between 10 % and 99 % success from one 16-step update burst to the next, and a single
-  final snapshot is a lottery.
-* ``algo="tqc"`` swaps SAC for TQC (truncated quantile critics; sbx's or sb3-contrib's) behind
-  the same hooks, buffer and schedule: the critic change the RL zoo uses on Fetch.
-* ``her_priority="energy"`` replays episodes in proportion to the cube's trajectory energy
-  (:mod:`precondrl.agents.her_energy`, EBP; ``energy_clip`` 0.5), ``"energy_rank"`` by its rank,
-  instead of uniformly: a BN-free change of the replay that applies to every row alike.
-* Checkpoints hold the whole replay buffer (``replay_buffer.pkl``, 60-170 MB at 300k steps) and,
-  beside it, the **action log** (``replay_actions.npz``, about 5 MB at 300k steps): the buffer's
-  actions, the positions where a resume from the pickle reset the env, a digest of the rest and a
-  fingerprint (every 5th next observation, float32). The env is deterministic given its seeds and
-  the actions, so ``learn(resume=True)`` without the pickle rebuilds the buffer by replaying the
-  log through a fresh env, resetting it (seeded, as a resume does) where the log says, and goes on
-  from the env state the replay ends in. The replay must match the digest or, where another CPU
-  changes only the last bits, the fingerprint to ``REPLAY_TOLERANCE`` (else a
-  :class:`CheckpointError`); ``replay_check.json`` records which. The log is small enough to
-  commit, so a run can go on in a later checkout (``benchmarks/snapshot_run.sh``). Not for SL: its
-  gripper comes from a head that changes as it learns, so its replay fails the check (resume it
-  from the pickle).
-* :class:`_EvalCallback` evaluates ``is_success`` at the final step of ``eval_episodes`` fresh
-  episodes every ``eval_every`` env steps and writes the learning curve to ``metrics.jsonl``.
+The algorithm classes carry small hooks (:mod:`precondrl.agents.sac_hooks`: the executed action in
+the buffer, uniform random actions, an averaged actor, LayerNorm critics); the config's options
+select them, an energy-prioritised HER buffer (:mod:`precondrl.agents.her_energy`), TQC for SAC and
+an observation normaliser (SB3 ``VecNormalize``, checkpointed beside the model as
+``vecnormalize.pkl``). Each option's meaning is documented on its :class:`SACHERConfig` field.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import time
-import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.sac.policies import MultiInputPolicy
 
-from precondrl.agents.runio import CheckpointFiles, atomic_write, checkpoint_error, recover_checkpoint, truncate_metrics
+from precondrl.agents.action_log import (
+    ACTION_LOG,
+    FINGERPRINT_STRIDE,
+    REPLAY_TOLERANCE,
+    export_action_log,
+    logged_resets,
+    replay_action_log,
+    write_action_log,
+)
+from precondrl.agents.runio import CheckpointFiles, checkpoint_error, recover_checkpoint, truncate_metrics
+from precondrl.agents.sac_hooks import (
+    ExecutedActionMixin,
+    ExecutedActionSAC,
+    LayerNormCriticPolicy,
+    PolicyAverageMixin,
+    RandomActionMixin,
+    sac_class,
+)
 from precondrl.core.errors import CheckpointError
 
-ACTION_LOG = "replay_actions.npz"
-REPLAY_TOLERANCE = 1e-5  # how far a replayed observation may be from the logged one: float noise, not drift
-FINGERPRINT_STRIDE = 5  # the log keeps every 5th next observation
+__all__ = ["ACTION_LOG", "FINGERPRINT_STRIDE", "REPLAY_TOLERANCE", "SUCCESS_RADIUS", "ExecutedActionMixin",
+           "ExecutedActionSAC", "LayerNormCriticPolicy", "PolicyAverageMixin", "RandomActionMixin", "SACHERAgent",
+           "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
 
-__all__ = ["ACTION_LOG", "ExecutedActionMixin", "ExecutedActionSAC", "PolicyAverageMixin", "RandomActionMixin",
-           "SACHERAgent", "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
+SUCCESS_RADIUS = 0.02
+"""Final goal distance (the goal's units; Fetch: metres) under which an episode counts in ``success_2cm``,
+the paper's Fetch success (the env's own ``is_success`` uses 0.05 m)."""
+
+_write_action_log = write_action_log  # the name scripts written against this module use
 
 
 SACBackend = Literal["sb3", "sbx"]
@@ -186,193 +167,6 @@ class SACHERConfig:
             raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
 
 
-class ExecutedActionMixin:
-    """Make an SB3-API off-policy algorithm store the executed action when a wrapper changed the policy's dims."""
-
-    policy: Any
-
-    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
-                          dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        executed = [info.get("precond", {}).get("executed_action") for info in infos]
-        if all(e is not None for e in executed):
-            ex = np.stack([np.asarray(e, dtype=np.float32) for e in executed])
-            if ex.shape == buffer_action.shape:
-                buffer_action = self.policy.scale_action(ex)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
-
-
-class RandomActionMixin:
-    """With probability ``random_eps`` per env step, replace the sampled action by a uniform one.
-
-    Set ``random_eps``, ``random_hold`` and ``eps_rng`` (a seeded ``np.random.Generator``) on the
-    model; all are saved with it, so a resumed run continues the same random stream. With
-    ``random_hold`` = k > 1 a random action, once drawn, is held for a duration drawn uniformly from
-    1..k steps (no new random action while it lasts; it ends with the episode): temporally
-    extended epsilon-greedy (Dabney et al. 2021, here with uniform instead of zeta durations), so
-    that random closing-and-lifting is a segment, not k independent coin flips. k = 1 is the
-    per-step draw, with the same random stream as before.
-    """
-
-    policy: Any
-    random_eps: float = 0.0
-    random_hold: int = 1
-    eps_rng: np.random.Generator | None = None
-    _hold_left: np.ndarray | None = None  # steps the current random segment still runs, per env
-    _hold_action: np.ndarray | None = None
-
-    def _sample_action(self, learning_starts: int, action_noise: Any = None,
-                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)  # type: ignore[misc]
-        if self.random_eps <= 0 or self.eps_rng is None:
-            return action, buffer_action
-        if self._hold_left is None or self._hold_action is None:
-            self._hold_left = np.zeros(n_envs, dtype=np.int64)
-            self._hold_action = np.zeros_like(buffer_action)
-        held = self._hold_left > 0
-        pick = (self.eps_rng.random(n_envs) < self.random_eps) & ~held
-        if pick.any():  # a new segment starts: its action, and (k > 1) its length counting this step
-            uniform = self.eps_rng.uniform(-1.0, 1.0, size=buffer_action.shape).astype(buffer_action.dtype)
-            self._hold_action = np.where(pick[:, None], uniform, self._hold_action)
-            if self.random_hold > 1:
-                duration = self.eps_rng.integers(1, self.random_hold + 1, size=n_envs)
-                self._hold_left = np.where(pick, duration, self._hold_left)
-        random = pick | held
-        if random.any():
-            buffer_action = np.where(random[:, None], self._hold_action, buffer_action)
-            self._hold_left = np.maximum(self._hold_left - 1, 0)
-            action = self.policy.unscale_action(buffer_action)
-        return action, buffer_action
-
-    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
-                          dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        if self._hold_left is not None:
-            self._hold_left = np.where(dones, 0, self._hold_left)  # a random segment ends with its episode
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)  # type: ignore[misc]
-
-
-class PolicyAverageMixin:
-    """Keep a Polyak average of the actor's weights; :meth:`averaged_actor` swaps it in.
-
-    Set ``policy_ema`` (decay per gradient step, 0 = off) on the model; the average (``ema_params``,
-    numpy arrays) is saved with it. A backend mixin (``_TorchActorWeights``, ``_JaxActorWeights``)
-    supplies the two weight accessors.
-    """
-
-    policy_ema: float = 0.0
-    ema_params: list[np.ndarray] | None = None
-    _actor_weights: Callable[[], list[np.ndarray]]
-    _set_actor_weights: Callable[[list[np.ndarray]], None]
-
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:  # SB3 SAC.train's signature
-        super().train(gradient_steps, batch_size)  # type: ignore[misc]
-        if self.policy_ema <= 0:
-            return
-        live = self._actor_weights()
-        if self.ema_params is None:
-            self.ema_params = live
-            return
-        d = self.policy_ema ** gradient_steps  # one blend per call, as gradient_steps blends of policy_ema
-        self.ema_params = [d * e + (1 - d) * w for e, w in zip(self.ema_params, live, strict=True)]
-
-    @contextmanager
-    def averaged_actor(self) -> Iterator[None]:
-        """Act with the averaged weights inside the block (the live ones when there is no average yet)."""
-        if self.ema_params is None:
-            yield
-            return
-        live = self._actor_weights()
-        self._set_actor_weights(self.ema_params)
-        try:
-            yield
-        finally:
-            self._set_actor_weights(live)
-
-
-class LayerNormCriticPolicy(MultiInputPolicy):
-    """SB3's ``MultiInputPolicy`` whose critics put a LayerNorm after each hidden Linear (before
-    its activation), as sbx's ``layer_norm=True`` does; the actor is unchanged."""
-
-    def make_critic(self, features_extractor: Any = None) -> Any:
-        from torch import nn
-
-        critic = super().make_critic(features_extractor)
-        for idx, q_net in enumerate(critic.q_networks):
-            *hidden, out = q_net.children()  # the last module is the Q output layer: no LayerNorm after it
-            layers: list[nn.Module] = []
-            for m in hidden:
-                layers += [m, nn.LayerNorm(m.out_features)] if isinstance(m, nn.Linear) else [m]
-            critic.q_networks[idx] = nn.Sequential(*layers, out).to(self.device)
-            critic.add_module(f"qf{idx}", critic.q_networks[idx])
-        return critic
-
-
-class _TorchActorWeights:
-    actor: Any
-
-    def _actor_weights(self) -> list[np.ndarray]:
-        return [p.detach().cpu().numpy().copy() for p in self.actor.state_dict().values()]
-
-    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
-        import torch
-
-        keys = list(self.actor.state_dict())
-        self.actor.load_state_dict({k: torch.as_tensor(w) for k, w in zip(keys, weights, strict=True)})
-
-
-class _JaxActorWeights:
-    policy: Any
-
-    def _actor_weights(self) -> list[np.ndarray]:
-        import jax
-
-        return [np.array(w) for w in jax.tree_util.tree_leaves(self.policy.actor_state.params)]
-
-    def _set_actor_weights(self, weights: list[np.ndarray]) -> None:
-        import jax
-
-        state = self.policy.actor_state
-        tree = jax.tree_util.tree_structure(state.params)
-        self.policy.actor_state = state.replace(params=jax.tree_util.tree_unflatten(tree, list(weights)))
-
-
-class ExecutedActionSAC(ExecutedActionMixin, RandomActionMixin, _TorchActorWeights, PolicyAverageMixin, SAC):
-    """SB3 SAC whose replay buffer stores the executed action (it can explore uniformly and average its actor)."""
-
-
-def _with_hooks(base: type[Any], weights: type[Any]) -> type[Any]:
-    """``base`` (an SB3-API SAC or TQC) with the executed-action, random-action and actor-average hooks."""
-    prefix = "SBX" if base.__module__.startswith("sbx") else ""
-    return type(f"ExecutedAction{prefix}{base.__name__}",
-                (ExecutedActionMixin, RandomActionMixin, weights, PolicyAverageMixin, base), {})
-
-
-def sac_class(backend: str, threads: int = 1, algo: str = "sac") -> type[Any]:
-    """The SAC (or TQC) class of a backend, with :class:`ExecutedActionMixin` applied.
-
-    Sets torch's thread count to ``threads``. For ``sbx`` with ``threads == 1`` XLA is kept to one
-    thread too, unless ``XLA_FLAGS`` is already set; this only takes effect if JAX has not been
-    initialised yet in the process.
-    """
-    import torch
-
-    torch.set_num_threads(threads)
-    if backend == "sb3":
-        if algo == "sac":
-            return ExecutedActionSAC
-        try:
-            from sb3_contrib import TQC
-        except ImportError as e:
-            raise ImportError("algo='tqc' on backend='sb3' needs sb3-contrib: pip install 'precondrl[train]'") from e
-        return _with_hooks(TQC, _TorchActorWeights)
-    if threads == 1:
-        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-    try:
-        import sbx
-    except ImportError as e:
-        raise ImportError("backend='sbx' needs the sbx-rl package: pip install 'precondrl[fast]'") from e
-    return _with_hooks(sbx.TQC if algo == "tqc" else sbx.SAC, _JaxActorWeights)
-
-
 def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
                      deterministic: bool = True, obs_norm: Any = None, averaged: bool = True) -> dict[str, Any]:
     """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts.
@@ -385,69 +179,6 @@ def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], epis
     with _actor(model, averaged):
         res = _success(model, make_env, episodes, seed, deterministic, obs_norm)
     return {**res, "deterministic": deterministic, "averaged": averaged and _averages(model)}
-
-
-def _buffer_digest(buf: Any, n: int) -> str:
-    """SHA-256 of the first ``n`` stored transitions (observations, next observations, rewards, flags)."""
-    h = hashlib.sha256()
-    for part in (buf.observations, buf.next_observations):
-        for key in sorted(part):
-            h.update(np.ascontiguousarray(part[key][:n]).tobytes())
-    for arr in (buf.actions, buf.rewards, buf.dones, buf.timeouts):
-        h.update(np.ascontiguousarray(arr[:n]).tobytes())
-    return h.hexdigest()
-
-
-def _write_action_log(path: Path, buf: Any, n: int, resets: list[int] | tuple[int, ...] = ()) -> None:
-    """``resets``: buffer positions whose transition began at a seeded env reset that was no episode end.
-
-    Beside the digest the log keeps a fingerprint, every ``FINGERPRINT_STRIDE``-th next observation
-    (float32): on another CPU a replay can differ in the last bits (the digest then fails) and still
-    follow every logged trajectory, which the fingerprint shows.
-    """
-    with path.open("wb") as fh:
-        np.savez_compressed(fh, actions=buf.actions[:n], digest=np.array(_buffer_digest(buf, n)),
-                            resets=np.asarray([r for r in resets if r < n], dtype=np.int64),
-                            fingerprint=_fingerprint(buf, n))
-
-
-def _fingerprint(buf: Any, n: int) -> np.ndarray:
-    rows = np.unique(np.r_[np.arange(FINGERPRINT_STRIDE - 1, n, FINGERPRINT_STRIDE), max(n - 1, 0)])[:n]
-    return np.concatenate([buf.next_observations[k][rows] for k in sorted(buf.next_observations)],
-                          axis=-1).astype(np.float32)
-
-
-def _logged_resets(path: Path, pos: int) -> list[int]:
-    """The reset positions an action log holds, before buffer position ``pos`` (none in older logs)."""
-    if not path.exists():
-        return []
-    try:
-        with np.load(path) as data:
-            return [int(r) for r in data["resets"] if r < pos] if "resets" in data else []
-    except Exception:  # noqa: BLE001 (a corrupt log only matters to a replay, which reports it)
-        return []
-
-
-def export_action_log(run_dir: str | Path) -> Path:
-    """Write a run's action log from its ``replay_buffer.pkl`` (for checkpoints saved before logs existed).
-
-    The pickle does not say where earlier resumes reset the env: the log assumes none did.
-
-    Example:
-        >>> export_action_log("runs/deep-utd2-ln/fetch-pick-place/baseline-s1")  # doctest: +SKIP
-    """
-    from stable_baselines3.common.save_util import load_from_pkl
-
-    pkl = Path(run_dir) / "replay_buffer.pkl"
-    if not pkl.exists():
-        raise CheckpointError(f"{str(pkl)!r} does not exist: export_action_log reads a run's replay buffer")
-    buf = load_from_pkl(pkl)
-    if buf.full:
-        raise CheckpointError(f"the replay buffer in {str(pkl)!r} is full: a finished run has nothing to resume, "
-                              "and one whose buffer wrapped around cannot be replayed")
-    out = pkl.with_name(ACTION_LOG)
-    atomic_write(out, lambda tmp: _write_action_log(tmp, buf, int(buf.pos)))
-    return out
 
 
 def _averages(model: Any) -> bool:
@@ -481,10 +212,8 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
                            "success": [int(x) for x in successes]}
     final = [d for d in distances if d is not None]
     if len(final) == len(distances):  # the paper's success: within 0.02 m of the goal at the episode's end
-        from precondrl.domains.fetch import SUCCESS_2CM
-
         out["final_distance"] = [round(d, 6) for d in final]
-        out["success_2cm"] = float(np.mean(np.array(final) < SUCCESS_2CM))
+        out["success_2cm"] = float(np.mean(np.array(final) < SUCCESS_RADIUS))
     return out
 
 
@@ -498,8 +227,10 @@ def _final_distance(env: gym.Env[Any, Any]) -> float | None:
 
 
 def _purge_tensorboard(model: Any, step: int) -> None:
-    """Hide the TensorBoard events an interrupted session logged at or after ``step`` (what
-    ``SummaryWriter(purge_step=...)`` does; SB3 opens its writer without one)."""
+    """Hide the TensorBoard events an interrupted session logged at or after ``step``.
+
+    This is what ``SummaryWriter(purge_step=...)`` does; SB3 opens its writer without one.
+    """
     from stable_baselines3.common.logger import TensorBoardOutputFormat
 
     for fmt in getattr(model.logger, "output_formats", ()):
@@ -622,9 +353,14 @@ class SACHERAgent:
         return model
 
     def save_checkpoint(self) -> None:
-        """Write the model, its replay buffer, action log (and normaliser, and ``on_save``'s files) as one
-        checkpoint: all of them or, if the process dies before the commit, none
-        (:class:`~precondrl.agents.runio.CheckpointFiles`), so a model never resumes with another step's buffer."""
+        """Write the model, its replay buffer, action log (and normaliser, and ``on_save``'s files) as one checkpoint.
+
+        All of them are written or, if the process dies before the commit, none
+        (:class:`~precondrl.agents.runio.CheckpointFiles`), so a model never resumes with another step's buffer.
+
+        Raises:
+            CheckpointError: there is no run directory.
+        """
         if self.run is None:
             raise CheckpointError("save_checkpoint needs a run directory: pass one to learn()")
         files = CheckpointFiles(self.run)
@@ -634,7 +370,7 @@ class SACHERAgent:
         if n is None:  # overwritten transitions cannot be replayed
             files.remove(log)
         else:
-            files.write(log, lambda tmp: _write_action_log(tmp, self.model.replay_buffer, n, self._resets))
+            files.write(log, lambda tmp: write_action_log(tmp, self.model.replay_buffer, n, self._resets))
         if self.obs_norm is not None:
             obs_norm = self.obs_norm
             files.write(self.run / "vecnormalize.pkl", lambda tmp: obs_norm.save(str(tmp)))
@@ -653,53 +389,17 @@ class SACHERAgent:
 
     def _replay_action_log(self, path: Path) -> None:
         """Refill the fresh replay buffer by stepping a fresh env through the logged actions."""
-        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
         if self.obs_norm is not None:
             raise CheckpointError("a normalize_obs=True run resumes only from replay_buffer.pkl (replaying the "
                                   "action log would also have to rebuild the normaliser's statistics)")
-        try:
-            with np.load(path) as data:
-                actions, digest = data["actions"], str(data["digest"])
-                resets = {int(r) for r in data["resets"]} if "resets" in data else set()
-                fingerprint = data["fingerprint"] if "fingerprint" in data else None
-        except Exception as e:  # noqa: BLE001
-            raise checkpoint_error(path, e, "action log") from e
-        model, venv = self.model, self.venv
-        want = (venv.num_envs, *model.action_space.shape)
-        if actions.shape[1:] != want:
-            raise CheckpointError(f"action log {str(path)!r} holds actions of shape {actions.shape[1:]}, this run's "
-                                  f"policy acts with {want}: resume with the config the run was trained with")
-        model._last_obs = venv.reset()  # noqa: SLF001 (SB3's own rollout state), seeded as at the run's start
-        for i, a in enumerate(actions):
-            if i in resets:  # what a resume from the pickle did here: cut the episode, reset with the run's seed
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # SB3 warns that it truncates the episode
-                    model.replay_buffer.truncate_last_trajectory()
-                venv.seed(model.seed)
-                model._last_obs = venv.reset()  # noqa: SLF001
-            new_obs, rewards, dones, infos = venv.step(model.policy.unscale_action(a))
-            # SB3's own store (the mixins' hooks would re-derive what the log already holds as executed)
-            OffPolicyAlgorithm._store_transition(model, model.replay_buffer, a, new_obs, rewards, dones, infos)  # noqa: SLF001
-        exact = _buffer_digest(model.replay_buffer, len(actions)) == digest
-        drift = None if fingerprint is None else float(np.abs(
-            _fingerprint(model.replay_buffer, len(actions)) - fingerprint).max(initial=0.0))
-        if not exact and (drift is None or drift > REPLAY_TOLERANCE):
-            raise CheckpointError(f"replaying {str(path)!r} did not reproduce the recorded transitions ("
-                                  + ("a log without a fingerprint" if drift is None else
-                                     f"observations up to {drift:.3g} off, more than {REPLAY_TOLERANCE:g}")
-                                  + "; another MuJoCo or gymnasium-robotics build, another env config, or a log "
-                                  "written before logs recorded where resumes reset the env?): resume from "
-                                  "replay_buffer.pkl instead")
-        if self.run is not None:  # what a resume from this log rests on
-            (self.run / "replay_check.json").write_text(json.dumps(
-                {"transitions": len(actions), "resets": sorted(resets), "digest_equal": exact,
-                 "max_observation_drift": drift}))
-        self._resets = sorted(resets)
-        # a checkpoint is taken inside a step, before it is stored: that step is redone
-        model.num_timesteps = max(len(actions) * venv.num_envs, model.num_timesteps - venv.num_envs)
+        self._resets = replay_action_log(self.model, self.venv, path, self.run)
 
     def load(self, path: str | Path) -> None:
+        """Load the model from a ``checkpoint.zip`` (finishing an interrupted commit first; the normaliser too).
+
+        Raises:
+            CheckpointError: the checkpoint is missing or cannot be read.
+        """
         path = Path(path)
         recover_checkpoint(path.parent)  # a checkpoint whose commit was interrupted: finish it first
         if not path.exists():
@@ -723,6 +423,17 @@ class SACHERAgent:
 
     def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
+        """Train to ``total_steps`` (from the run's checkpoint with ``resume``); returns the evaluation rows.
+
+        Args:
+            run_dir: the run directory (``metrics.jsonl``, checkpoints, ``tb/``); None writes nothing.
+            resume: continue from ``run_dir``'s checkpoint, replay buffer (or action log) and metrics.
+            progress: show SB3's progress bar.
+
+        Raises:
+            CheckpointError: ``resume`` without a run directory, or with a checkpoint, buffer or log
+                that is missing or cannot be read.
+        """
         self.run = Path(run_dir) if run_dir is not None else None
         if self.run is not None:
             self.run.mkdir(parents=True, exist_ok=True)
@@ -738,7 +449,7 @@ class SACHERAgent:
                     raise checkpoint_error(buf, e, "replay buffer") from e
                 # SB3 cuts the buffer's last episode and training resets the env (seeded): log where
                 pos = int(self.model.replay_buffer.pos)
-                self._resets = [*_logged_resets(log, pos), pos]
+                self._resets = [*logged_resets(log, pos), pos]
             elif log.exists():
                 self._replay_action_log(log)
             else:
@@ -762,6 +473,7 @@ class SACHERAgent:
         return rows
 
     def act(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+        """The (averaged) actor's action for ``obs``, normalised as in training."""
         if self.obs_norm is not None:
             obs = self.obs_norm.normalize_obs(obs)
         with _actor(self.model, True):
@@ -769,6 +481,7 @@ class SACHERAgent:
         return np.asarray(action)
 
     def config_dict(self) -> dict[str, Any]:
+        """The config as ``config.json`` holds it (``net_arch`` as a list)."""
         d = asdict(self.cfg)
         d["net_arch"] = list(self.cfg.net_arch)
         return d

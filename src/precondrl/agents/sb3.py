@@ -47,6 +47,7 @@ class MaskablePPOAgent:
 
     def learn(self, total_steps: int, run_dir: str | Path | None = None, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
+        """Train MaskablePPO for ``total_steps`` (from the run's checkpoint with ``resume``); returns the metric rows."""
         from sb3_contrib import MaskablePPO
         from stable_baselines3.common.callbacks import BaseCallback
 
@@ -90,6 +91,11 @@ class MaskablePPOAgent:
         return rows
 
     def load(self, path: str | Path) -> None:
+        """Load a ``checkpoint.zip``.
+
+        Raises:
+            CheckpointError: it does not exist or cannot be read.
+        """
         from sb3_contrib import MaskablePPO
 
         if not Path(path).exists():
@@ -100,5 +106,6 @@ class MaskablePPOAgent:
             raise checkpoint_error(Path(path), e) from e
 
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False) -> np.ndarray:
+        """Actions for a batch of observations, within ``masks`` when given (sb3's own sampler)."""
         actions, _ = self.model.predict(obs, action_masks=masks, deterministic=deterministic)
         return np.asarray(actions)
