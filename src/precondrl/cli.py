@@ -29,7 +29,7 @@ from typing import Any
 
 from precondrl.core.errors import PrecondError
 from precondrl.experiments.config_doc import add_config_parser, run_config
-from precondrl.experiments.registry import DOMAINS, PLACEMENTS
+from precondrl.experiments.registry import AGENTS, DOMAINS, EVAL_ROWS, PLACEMENTS, REFERENCE_ROWS
 
 __all__ = ["build_parser", "main"]
 
@@ -52,12 +52,18 @@ def _overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``precondrl`` command line: one subcommand per task (train, eval, table, report, reproduce, ...)."""
     ap = argparse.ArgumentParser(prog="precondrl", description="Action-precondition BNs for RL: SV, SE, SL.")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     t = sub.add_parser("train", help="train one (ENV, placement, seed) cell into a run directory")
     t.add_argument("env", help=f"one of {', '.join(DOMAINS)}")
-    t.add_argument("--placement", choices=PLACEMENTS, default=None, help="default: baseline, or the resumed run's")
+    t.add_argument("--placement", default=None, metavar="PLACEMENT",
+                   help=f"one of {', '.join(PLACEMENTS)} (default: baseline, or the resumed run's; "
+                        f"{' and '.join(REFERENCE_ROWS)} are evaluation-only reference rows)")
+    t.add_argument("--agent", default=None, metavar="AGENT",
+                   help=f"one of {', '.join(AGENTS)} the domain trains (default: the domain's own; a peer such as "
+                        "maskable_ppo is its own row)")
     t.add_argument("--steps", type=int, default=None, help="default: 500000, or the resumed run's")
     t.add_argument("--seed", type=int, default=None, help="default: 0, or the resumed run's")
     t.add_argument("--out", default=None, help="run directory (default runs/ENV/PLACEMENT-sSEED)")
@@ -74,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="success and normalised return of a run on fresh seeds")
     e.add_argument("run_dir")
     e.add_argument("--episodes", type=int, default=None, help="default: 500 (MiniGrid), 100 (Fetch)")
-    e.add_argument("--placement", choices=PLACEMENTS, default=None, help="e.g. sv on a baseline run")
+    e.add_argument("--placement", default=None, metavar="ROW", help=f"one of {', '.join(EVAL_ROWS)}, e.g. sv on a "
+                                                                     "baseline run")
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed (default 1000000)")
     e.add_argument("--deterministic", action="store_true", help="argmax actions instead of sampling")
     e.add_argument("--json", action="store_true")
@@ -184,7 +191,8 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 
 def _cmd_train(a: argparse.Namespace) -> None:
-    from precondrl.experiments.runs import read_config, train
+    from precondrl.experiments.registry import get_domain
+    from precondrl.experiments.runs import read_config, resolve_cell, train
 
     given = {"placement": a.placement, "steps": a.steps, "seed": a.seed}
 
@@ -192,11 +200,12 @@ def _cmd_train(a: argparse.Namespace) -> None:
         return {k: defaults[k] if v is None else v for k, v in given.items()}
 
     cell = filled({"placement": "baseline", "steps": 500_000, "seed": 0})
+    cell["placement"], _ = resolve_cell(get_domain(a.env), cell["placement"], a.agent)  # fails before any file
     out = a.out or Path("runs") / a.env / f"{cell['placement']}-s{cell['seed']}"
     if a.resume:  # what the command line leaves out comes from the run
         cell = filled(read_config(out))
     run = train(a.env, cell["placement"], cell["steps"], cell["seed"], out, resume=a.resume, progress=not a.no_progress,
-                max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set))
+                max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set), agent=a.agent)
     print(f"run written to {run}")
 
 
@@ -314,6 +323,7 @@ def _cmd_audit(a: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``precondrl`` command; returns its exit status (2 on a :class:`PrecondError`, printed)."""
     a = build_parser().parse_args(argv)
     try:
         if a.cmd == "demo":

@@ -197,3 +197,14 @@ def test_repeated_set_flags_accumulate():
     args = build_parser().parse_args(["train", ENV, "--set", "async_rollout=true", "--set", "checkpoint_every=100",
                                       "lr=0.1", "--env-set", "a=1", "--env-set", "b=2"])
     assert args.set == ["async_rollout=true", "checkpoint_every=100", "lr=0.1"] and args.env_set == ["a=1", "b=2"]
+
+
+def test_bad_placement_or_agent_exits_2_before_anything_is_written(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default run directory (runs/ENV/...) is not made either
+    for env, args, says in (("minigrid-om-1dlh", ["--placement", "bogus"], "unknown placement 'bogus'"),
+                            ("minigrid-om-1dlh", ["--agent", "dqn"], "unknown agent 'dqn'"),
+                            ("astoria-taxi", ["--placement", "greedy"], "'greedy' is a reference row")):
+        assert main(["train", env, *args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+        assert says in capsys.readouterr().err
+        assert main(["train", env, *args, "--no-progress"]) == 2
+        assert sorted(p.name for p in tmp_path.iterdir()) == [], env

@@ -47,3 +47,73 @@ def test_table_3_above_is_read_from_the_paper_source():
                       r"\s*\$([\d.]+)\$\s*&\s*\$([\d.]+)\$", text)
     got = [(m.lower(), float(s) * 1e6, *(float(x) for x in rest)) for m, s, *rest in rows]
     assert got == TABLE_3
+
+
+# ---------------------------------------------------------------------------------------------- placements, agents
+def test_placements_hold_placements_only_and_every_agent_has_a_spec():
+    from precondrl.experiments.registry import AGENTS, DOMAINS, PLACEMENTS, REFERENCE_ROWS, agent_spec
+
+    assert "maskable_ppo" not in PLACEMENTS and not set(REFERENCE_ROWS) & set(PLACEMENTS)
+    for env_id in DOMAINS:
+        dom = get_domain(env_id)
+        assert dom.agent in dom.agents and set(dom.agents) <= set(AGENTS)
+        assert dom.build_agent is not None and (dom.rollout is not None or dom.evaluate is not None)
+    pytest.importorskip("torch")
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("networkx")
+    for name in AGENTS:
+        spec = agent_spec(name)
+        assert spec.name == name and spec.checkpoint.startswith(("checkpoint.", "agent/checkpoint."))
+        cfg = spec.config(1000, 3, {})
+        assert cfg[spec.steps_field] == 1000 and cfg["seed"] == 3
+
+
+def test_bad_placement_and_agent_are_typed_errors_before_anything_is_written(tmp_path):
+    from precondrl.experiments.registry import ReferenceRowError, UnknownAgentError, UnknownPlacementError
+    from precondrl.experiments.runs import train
+
+    cases = [("minigrid-om-1dlh", "bogus", None, UnknownPlacementError, "use one of baseline"),
+             ("minigrid-om-1dlh", "baseline", "dqn", UnknownAgentError, "unknown agent 'dqn'"),
+             ("fetch-pick-place", "baseline", "maskable_ppo", UnknownAgentError, "fetch-pick-place trains sac_her"),
+             ("astoria-taxi", "greedy", None, ReferenceRowError, "reference row"),
+             ("astoria-taxi", "dijkstra", None, ReferenceRowError, "reference row")]
+    for env_id, placement, agent, err, match in cases:
+        out = tmp_path / f"{env_id}-{placement}-{agent}"
+        with pytest.raises(err, match=match):
+            train(env_id, placement, 100, 0, out, agent=agent, progress=False)
+        assert not out.exists(), (env_id, placement, agent)
+
+
+def test_a_peer_agent_is_its_own_row():
+    pytest.importorskip("stable_baselines3")
+    from precondrl.experiments.runs import resolve_cell
+
+    dom = get_domain("minigrid-om-1dlh")
+    assert resolve_cell(dom, "baseline", "maskable_ppo")[0] == "maskable_ppo"
+    assert resolve_cell(dom, "maskable_ppo")[1].name == "maskable_ppo"  # the suites' spelling
+    assert resolve_cell(dom, "se")[1].name == "ppo_rnd"
+
+
+def test_every_committed_run_config_loads():
+    """Every ``config.json`` of a run under benchmarks/ loads as a RunConfig, writes back unchanged, and its
+    agent's config, placement and agent resolve as the run recorded them."""
+    import json
+
+    from precondrl.experiments.registry import agent_spec
+    from precondrl.experiments.run_config import RunConfig
+    from precondrl.experiments.runs import resolve_cell
+
+    pytest.importorskip("torch")
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("networkx")
+    root = Path(__file__).resolve().parents[2] / "benchmarks"
+    paths = [p for p in sorted(root.rglob("config.json")) if "env_id" in json.loads(p.read_text())]
+    assert len([p for p in paths if "results" in p.parts]) >= 25
+    for path in paths:
+        raw = json.loads(path.read_text())
+        cfg = RunConfig.from_dict(raw)
+        assert cfg.to_dict() == raw, path
+        spec = agent_spec(cfg.agent)
+        spec.config_class(**{**cfg.agent_config, **({"net_arch": tuple(cfg.agent_config["net_arch"])}
+                                                    if "net_arch" in cfg.agent_config else {})})
+        assert resolve_cell(get_domain(cfg.env_id), cfg.placement, cfg.agent) == (cfg.placement, spec), path

@@ -31,7 +31,7 @@ import json
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from precondrl.agents.action_sampling import check_mask_rows, coupled_sample, masked_logits
+from precondrl.agents.base import AgentSpec, steps_from_rows
+from precondrl.agents.ppo_config import PPORNDConfig
 from precondrl.agents.ppo_nets import ActorCritic, SLSpec
 from precondrl.agents.rnd import RunningMeanStd, discounted_forward, intrinsic_reward, rnd_net
 from precondrl.agents.rollouts import AsyncRollouts, EpisodeLog, Rollout, SyncRollouts, gae
@@ -49,90 +51,7 @@ from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metr
 from precondrl.core.errors import CheckpointError
 from precondrl.placements.learner import joint_logits, joint_to_env_action
 
-__all__ = ["PPORND", "ActorCritic", "PPORNDConfig", "SLSpec", "coupled_sample", "masked_logits"]
-
-
-@dataclass
-class PPORNDConfig:
-    """Hyper-parameters of :class:`PPORND` (defaults: the ones used for every ObstructedMaze row).
-
-    An update consumes one rollout of ``n_envs * n_steps`` env steps; a run makes
-    ``max(1, total_steps // (n_envs * n_steps))`` updates.
-    """
-
-    total_steps: int = 10_000_000
-    """Training length in env steps summed over all envs (>= 1; rounded down to whole updates, at least one)."""
-    n_envs: int = 16
-    """Envs stepped in this process, or in the rollout worker with ``async_rollout`` (>= 1; subprocess envs
-    do not pay on 2 cores)."""
-    n_steps: int = 128
-    """Rollout length per env and update (>= 1)."""
-    epochs: int = 8
-    """Passes over each rollout per update (>= 1)."""
-    minibatches: int = 8
-    """Minibatches per epoch (>= 1): each has ``n_envs * n_steps // minibatches`` samples."""
-    lr: float = 2.5e-4
-    """Adam learning rate (eps 1e-5) of the actor-critic, P_psi and the RND predictor (> 0)."""
-    anneal_lr: bool = True
-    """Decay the learning rate linearly from ``lr`` towards 0 over the run's updates."""
-    gamma: float = 0.99
-    """Extrinsic discount, in [0, 1] (MiniGrid's reward already decays with episode length)."""
-    int_gamma: float = 0.99
-    """Intrinsic discount, in [0, 1]; intrinsic returns are non-episodic (episode ends do not cut them)."""
-    gae_lambda: float = 0.95
-    """GAE's lambda for both advantages, in [0, 1]."""
-    clip: float = 0.2
-    """PPO's clip range of the probability ratio (> 0): the ratio is clipped to ``[1 - clip, 1 + clip]``."""
-    ent_coef: float = 0.01
-    """Weight of the policy entropy bonus in the loss (>= 0)."""
-    vf_coef: float = 0.5
-    """Weight of the value loss, ``0.5 * MSE`` of the extrinsic head plus, with ``rnd``, the intrinsic one (>= 0)."""
-    max_grad_norm: float = 0.5
-    """Maximum global gradient norm of an optimiser step (> 0)."""
-    ext_coef: float = 2.0
-    """Weight of the extrinsic advantage in ``ext_coef * A_E + int_coef * A_I`` (>= 0)."""
-    int_coef: float = 1.0
-    """Weight of the intrinsic (RND) advantage (>= 0); ignored with ``rnd=False``."""
-    rnd: bool = True
-    """Random network distillation: a fixed random target net, a trained predictor and their prediction
-    error (on normalised observations) as intrinsic reward; False trains on the extrinsic reward alone."""
-    rnd_out: int = 64
-    """Output (feature) dimension of the RND target and predictor (>= 1)."""
-    rnd_hidden: int = 128
-    """Hidden width of the RND nets (>= 1; the predictor has one hidden layer more than the target)."""
-    update_proportion: float = 0.25
-    """Share in [0, 1] of each minibatch the RND predictor trains on (a random subset)."""
-    hidden: int = 128
-    """Width of the actor-critic's two-layer MLP trunk (>= 1)."""
-    masked: bool = False
-    """Mask the policy's logits with the env's ``action_masks()``; the masks are stored in the rollout and
-    re-applied in the update, so the PPO ratio is taken on the same support."""
-    sl_lambda: float = 1.0
-    """SL only: weight of P_psi's cross-entropy loss ``sl_lambda * L_P`` in the shared loss (>= 0)."""
-    sl_shared: bool = False
-    """SL only: P_psi also reads the shared trunk (``L = L_pi + lambda L_P`` through the trunk), not only (phi, sigma)."""
-    torch_threads: int = 1
-    """torch's thread count in the learner (>= 1)."""
-    async_rollout: bool = False
-    """Collect the next rollout in a worker process while this one updates (uses a second core): the
-    rollout is then one update stale, which PPO's ratio against the stored behaviour log-probs
-    absorbs; same seed, same trajectory."""
-    checkpoint_every: int = 25
-    """Updates between checkpoints (an int >= 1; an update is ``n_envs * n_steps`` env steps; SAC and the GNN
-    count env steps instead); the last update always writes one."""
-    seed: int = 0
-    """Seeds torch (weights), the envs (``seed * 10000`` on) and the minibatch and action draws."""
-
-    def __post_init__(self) -> None:
-        """Check the config.
-
-        Raises:
-            ValueError: ``checkpoint_every`` is not an int >= 1.
-        """
-        if not isinstance(self.checkpoint_every, int) or self.checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every counts PPO updates between checkpoints and must be an int >= 1, "
-                             f"got {self.checkpoint_every!r}")
-
+__all__ = ["PPORND", "SPEC", "ActorCritic", "PPORNDConfig", "SLSpec", "build", "coupled_sample", "masked_logits"]
 
 
 class PPORND:
@@ -143,6 +62,8 @@ class PPORND:
         >>> agent = PPORND(lambda: make_env("se"), PPORNDConfig(total_steps=100_000))  # doctest: +SKIP
         >>> agent.learn(run_dir="runs/se-0")  # doctest: +SKIP
     """
+
+    checkpoint = "checkpoint.pt"
 
     def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: PPORNDConfig, sl: SLSpec | None = None):
         self.cfg = config
@@ -176,6 +97,7 @@ class PPORND:
         # the training loop's own state at the last checkpoint (update RNG, episode log, the envs
         # mid-episode): what makes a resumed run the uninterrupted one
         self._loop_state: dict[str, Any] | None = None
+        self.session_steps = 0  # env steps the last learn() trained
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -279,6 +201,7 @@ class PPORND:
             CheckpointError: ``resume`` without a run directory, or with a checkpoint that cannot be read.
         """
         cfg = self.cfg
+        self.session_steps = 0
         torch.set_num_threads(cfg.torch_threads)
         run = Path(run_dir) if run_dir is not None else None
         ckpt = run / "checkpoint.pt" if run else None
@@ -355,6 +278,7 @@ class PPORND:
             for closing in (metrics_fh, writer, bar):
                 if closing is not None:
                     closing.close()
+        self.session_steps = steps_from_rows(rows)
         return rows
 
     def _resume(self, run: Path | None) -> dict[str, Any] | None:
@@ -487,3 +411,13 @@ def _emit(row: dict[str, Any], metrics_fh: Any, writer: Any, step: int) -> None:
         for k, v in row.items():
             if isinstance(v, int | float) and v == v:
                 writer.add_scalar(k, v, step)
+
+
+def build(make_env: Callable[[], gym.Env[Any, Any]], config: Any, *, seed: int, steps: int,
+          sl: SLSpec | None = None) -> PPORND:
+    """PPO + RND on ``make_env`` with the run's config dict (``seed`` and ``steps`` are in it already)."""
+    return PPORND(make_env, PPORNDConfig(**config), sl=sl)
+
+
+SPEC = AgentSpec("ppo_rnd", PPORNDConfig, PPORND.checkpoint, build=build)
+"""PPO + RND as the experiments see it (``--agent ppo_rnd``, MiniGrid's agent)."""

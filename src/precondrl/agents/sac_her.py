@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -38,6 +37,8 @@ from precondrl.agents.action_log import (
     replay_action_log,
     write_action_log,
 )
+from precondrl.agents.base import AgentSpec, steps_from_rows
+from precondrl.agents.goal_eval import SUCCESS_RADIUS, actor_in_use, evaluate_success
 from precondrl.agents.runio import CheckpointFiles, checkpoint_error, recover_checkpoint, truncate_metrics
 from precondrl.agents.sac_hooks import (
     ExecutedActionMixin,
@@ -51,11 +52,7 @@ from precondrl.core.errors import CheckpointError
 
 __all__ = ["ACTION_LOG", "FINGERPRINT_STRIDE", "REPLAY_TOLERANCE", "SUCCESS_RADIUS", "ExecutedActionMixin",
            "ExecutedActionSAC", "LayerNormCriticPolicy", "PolicyAverageMixin", "RandomActionMixin", "SACHERAgent",
-           "SACHERConfig", "evaluate_success", "export_action_log", "sac_class"]
-
-SUCCESS_RADIUS = 0.02
-"""Final goal distance (the goal's units; Fetch: metres) under which an episode counts in ``success_2cm``,
-the paper's Fetch success (the env's own ``is_success`` uses 0.05 m)."""
+           "SACHERConfig", "SPEC", "build", "evaluate_success", "export_action_log", "sac_class"]
 
 _write_action_log = write_action_log  # the name scripts written against this module use
 
@@ -167,65 +164,6 @@ class SACHERConfig:
             raise ValueError(f"policy_ema is a decay in [0, 1) (e.g. 0.995; 0 turns it off), got {self.policy_ema!r}")
 
 
-def evaluate_success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
-                     deterministic: bool = True, obs_norm: Any = None, averaged: bool = True) -> dict[str, Any]:
-    """``is_success`` at each episode's final step, over ``episodes`` seeded episodes, plus trace counts.
-
-    ``success`` lists the episodes' outcomes in seed order (episode k ran on ``seed + k``).
-
-    ``obs_norm``: the training ``VecNormalize`` (if any); its frozen statistics normalise what the model sees.
-    ``averaged``: act with the model's averaged actor (:class:`PolicyAverageMixin`) when it keeps one.
-    """
-    with _actor(model, averaged):
-        res = _success(model, make_env, episodes, seed, deterministic, obs_norm)
-    return {**res, "deterministic": deterministic, "averaged": averaged and _averages(model)}
-
-
-def _averages(model: Any) -> bool:
-    return getattr(model, "ema_params", None) is not None
-
-
-def _actor(model: Any, averaged: bool) -> Any:
-    return model.averaged_actor() if averaged and _averages(model) else nullcontext()
-
-
-def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: int, seed: int,
-             deterministic: bool, obs_norm: Any) -> dict[str, Any]:
-    env = make_env()
-    successes: list[float] = []
-    distances: list[float | None] = []
-    counts: dict[str, int] = {}
-    for k in range(episodes):
-        obs, _ = env.reset(seed=seed + k)
-        done = False
-        while not done:
-            seen = obs if obs_norm is None else obs_norm.normalize_obs(obs)
-            action, _ = model.predict(seen, deterministic=deterministic)
-            obs, _, term, trunc, info = env.step(action)
-            done = term or trunc
-        successes.append(float(info.get("is_success", 0.0)))
-        distances.append(_final_distance(env))
-        for key, v in info.get("precond", {}).get("episode", {}).items():
-            counts[key] = counts.get(key, 0) + int(v)
-    env.close()
-    out: dict[str, Any] = {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts,
-                           "success": [int(x) for x in successes]}
-    final = [d for d in distances if d is not None]
-    if len(final) == len(distances):  # the paper's success: within 0.02 m of the goal at the episode's end
-        out["final_distance"] = [round(d, 6) for d in final]
-        out["success_2cm"] = float(np.mean(np.array(final) < SUCCESS_RADIUS))
-    return out
-
-
-def _final_distance(env: gym.Env[Any, Any]) -> float | None:
-    """The raw goal env's achieved goal to its goal (Fetch: cube to goal, metres); None for another env."""
-    raw: Any = env.unwrapped
-    goal, get_obs = getattr(raw, "goal", None), getattr(raw, "_get_obs", None)
-    if goal is None or get_obs is None:
-        return None
-    return float(np.linalg.norm(get_obs()["achieved_goal"] - goal))
-
-
 def _purge_tensorboard(model: Any, step: int) -> None:
     """Hide the TensorBoard events an interrupted session logged at or after ``step``.
 
@@ -295,6 +233,8 @@ class SACHERAgent:
     the curve's ``success_eval``, any other name ``success_eval_<name>`` (e.g. ``sv`` on a baseline).
     """
 
+    checkpoint = "checkpoint.zip"
+
     def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], config: SACHERConfig,
                  eval_env_fns: dict[str, Callable[[], gym.Env[Any, Any]]] | None = None) -> None:
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -312,6 +252,7 @@ class SACHERAgent:
         self.on_save: Callable[[CheckpointFiles], None] | None = None  # e.g. also save the SL head (in the same commit)
         self.on_resume: Callable[[Path], None] | None = None  # e.g. restore the SL head
         self._resets: list[int] = []  # buffer positions where a resume from the pickle reset the env
+        self.session_steps = 0  # env steps the last learn() trained
 
     @property
     def venv(self) -> Any:
@@ -470,13 +411,25 @@ class SACHERAgent:
             self.save_checkpoint()
         if fh:
             fh.close()
+        self.session_steps = steps_from_rows(rows)
         return rows
 
-    def act(self, obs: Any, deterministic: bool = True) -> np.ndarray:
-        """The (averaged) actor's action for ``obs``, normalised as in training."""
+    def save(self, path: str | Path) -> None:
+        """Write the checkpoint into ``path``'s directory (model, buffer, action log: :meth:`save_checkpoint`)."""
+        self.run = Path(path).parent
+        self.save_checkpoint()
+
+    def act(self, obs: Any, masks: np.ndarray | None = None, deterministic: bool = True) -> np.ndarray:
+        """The (averaged) actor's action for ``obs``, normalised as in training.
+
+        Raises:
+            ValueError: ``masks`` given (the action is continuous: a wrapper enforces the BN).
+        """
+        if masks is not None:
+            raise ValueError("SAC acts in a continuous box: action masks do not apply (the env's wrapper gates it)")
         if self.obs_norm is not None:
             obs = self.obs_norm.normalize_obs(obs)
-        with _actor(self.model, True):
+        with actor_in_use(self.model, True):
             action, _ = self.model.predict(obs, deterministic=deterministic)
         return np.asarray(action)
 
@@ -485,3 +438,12 @@ class SACHERAgent:
         d = asdict(self.cfg)
         d["net_arch"] = list(self.cfg.net_arch)
         return d
+
+
+def build(make_env: Callable[[], gym.Env[Any, Any]], config: Any, *, seed: int, steps: int, **extras: Any) -> SACHERAgent:
+    """SAC + HER on ``make_env`` with the run's config dict (``seed`` and the budget are in it already)."""
+    return SACHERAgent(make_env, SACHERConfig(**{**config, "net_arch": tuple(config["net_arch"])}))
+
+
+SPEC = AgentSpec("sac_her", SACHERConfig, SACHERAgent.checkpoint, build=build)
+"""SAC + HER as the experiments see it (Fetch's agent)."""

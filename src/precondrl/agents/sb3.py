@@ -15,17 +15,29 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from precondrl.agents.base import AgentSpec, steps_from_rows
+from precondrl.agents.ppo_rnd import PPORNDConfig
 from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["MaskablePPOAgent"]
+__all__ = ["SPEC", "MaskablePPOAgent", "build"]
 
 
 class MaskablePPOAgent:
-    """sb3-contrib MaskablePPO with hyper-parameters matched to our PPO loop (16 envs x 128 steps)."""
+    """sb3-contrib MaskablePPO with hyper-parameters matched to our PPO loop (16 envs x 128 steps).
+
+    Args:
+        make_env: builds one env that offers ``action_masks()``.
+        seed: seeds the algorithm and the envs (``seed * 10000`` on).
+        hidden: width of the policy and value MLPs (two layers).
+        n_envs: envs stepped in turn.
+        total_steps: the training budget of :meth:`learn` (env steps).
+    """
+
+    checkpoint = "checkpoint.zip"
 
     def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], seed: int = 0, hidden: int = 128,
-                 n_envs: int = 16) -> None:
+                 n_envs: int = 16, total_steps: int = 500_000) -> None:
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -35,6 +47,8 @@ class MaskablePPOAgent:
         self.venv = DummyVecEnv([lambda: Monitor(make_env()) for _ in range(n_envs)])
         self.venv.seed(seed * 10_000)
         self.model: Any = None
+        self.total_steps = int(total_steps)
+        self.session_steps = 0  # env steps the last learn() trained
 
     def _new_model(self, tb: str | None) -> Any:
         from sb3_contrib import MaskablePPO
@@ -45,9 +59,13 @@ class MaskablePPOAgent:
             policy_kwargs={"net_arch": [self.hidden, self.hidden]},
         )
 
-    def learn(self, total_steps: int, run_dir: str | Path | None = None, resume: bool = False,
+    def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               progress: bool = False) -> list[dict[str, Any]]:
-        """Train MaskablePPO for ``total_steps`` (from the run's checkpoint with ``resume``); returns the metric rows."""
+        """Train MaskablePPO to ``total_steps`` (from the run's checkpoint with ``resume``); returns the metric rows.
+
+        Raises:
+            CheckpointError: ``resume`` without a checkpoint, or with one that cannot be read.
+        """
         from sb3_contrib import MaskablePPO
         from stable_baselines3.common.callbacks import BaseCallback
 
@@ -82,13 +100,18 @@ class MaskablePPOAgent:
             def _on_step(inner) -> bool:
                 return True
 
-        remaining = max(0, total_steps - int(self.model.num_timesteps))
+        remaining = max(0, self.total_steps - int(self.model.num_timesteps))
         self.model.learn(remaining, callback=_Log(), reset_num_timesteps=not resume, progress_bar=progress)
         if ckpt is not None:
             atomic_write(ckpt, self.model.save)
         if fh:
             fh.close()
+        self.session_steps = steps_from_rows(rows)
         return rows
+
+    def save(self, path: str | Path) -> None:
+        """Write the model to ``path`` atomically."""
+        atomic_write(Path(path), self.model.save)
 
     def load(self, path: str | Path) -> None:
         """Load a ``checkpoint.zip``.
@@ -105,7 +128,18 @@ class MaskablePPOAgent:
         except Exception as e:  # noqa: BLE001
             raise checkpoint_error(Path(path), e) from e
 
-    def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False) -> np.ndarray:
-        """Actions for a batch of observations, within ``masks`` when given (sb3's own sampler)."""
+    def act(self, obs: np.ndarray, masks: np.ndarray | None = None, deterministic: bool = False,
+            u: np.ndarray | None = None) -> np.ndarray:
+        """Actions for a batch of observations, within ``masks`` when given (sb3's own sampler: ``u`` is not used)."""
         actions, _ = self.model.predict(obs, action_masks=masks, deterministic=deterministic)
         return np.asarray(actions)
+
+
+def build(make_env: Callable[[], gym.Env[Any, Any]], config: Any, *, seed: int, steps: int, **extras: Any) -> MaskablePPOAgent:
+    """MaskablePPO on ``make_env`` (its hyper-parameters are fixed, matched to PPO + RND's)."""
+    return MaskablePPOAgent(make_env, seed=seed, total_steps=steps)
+
+
+SPEC = AgentSpec("maskable_ppo", PPORNDConfig, MaskablePPOAgent.checkpoint, method="maskable_ppo", build=build,
+                 uses_masks=True)
+"""The sb3-contrib MaskablePPO peer row (``--agent maskable_ppo``; its run records PPO + RND's config beside it)."""

@@ -1107,12 +1107,13 @@ def _check_options(backend: str, address: str | None, jobs: int | None) -> None:
 def _check_cells(cells: Sequence[Cell]) -> None:
     """Every ``set`` / ``env_set`` key against the agent's config and the domain's options, before anything runs."""
     from precondrl.experiments.registry import get_domain
-    from precondrl.experiments.runs import _agent_config
+    from precondrl.experiments.runs import resolve_cell
 
     for c in cells:
         dom = get_domain(c.env)
         try:
-            _agent_config(dom.agent, c.steps, c.seed, dict(c.overrides))
+            _, spec = resolve_cell(dom, c.method)
+            spec.config(c.steps, c.seed, dict(c.overrides))
             dom.env_kwargs(dict(c.env_options) or None)
         except (PrecondError, TypeError, ValueError) as e:
             raise SuiteError(f"cell {c.key}: {e}; fix its set / env_set in the suite file") from None

@@ -96,10 +96,8 @@ def run_method(env_id: str, placement: str, config: dict[str, Any] | None) -> st
     any other arch (the message-passing GNN, ``"mpnn"``, also when the config does not say) keeps
     the paper's name. Everywhere else the name is the placement itself.
     """
-    if get_domain(env_id).agent != "gnn_her" or placement not in ("sv", "se", "sl"):
-        return placement
-    arch = ((config or {}).get("agent_config") or {}).get("arch", "mpnn")
-    return f"{placement}_vin" if arch == "vin" else placement
+    method_of = get_domain(env_id).method_of
+    return placement if method_of is None else method_of(placement, config)
 
 
 def _read_config(run_dir: Path, cache: dict[Path, dict[str, Any] | None]) -> dict[str, Any] | None:
@@ -203,11 +201,11 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
             "episodes_per_seed": int(np.mean([r["episodes"] for r in res])),
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
         })
-        if dom.agent == "sac_her":  # Fetch: the paper's 2 cm success beside the env's 5 cm
+        if "success_2cm" in dom.table_columns:  # Fetch: the paper's 2 cm success beside the env's 5 cm
             two = [_success_2cm(r) for r in res]
             rows[-1]["success_2cm"] = None if None in two else float(np.mean([t for t in two if t is not None]))
             rows[-1]["success_2cm_runs"] = two
-        if dom.agent == "gnn_her":
+        if "policy" in dom.table_columns:
             rows[-1]["policy"] = _policy(method)
         if speed:
             rows[-1].update({k: speed.get(method, {}).get(k) for k in (
@@ -421,8 +419,8 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     paper = get_domain(env_id).paper
     extra = any("speedup" in r for r in rows)
     route = any("spl" in r for r in rows)
-    fetch = get_domain(env_id).agent == "sac_her"
-    taxi = get_domain(env_id).agent == "gnn_her"
+    fetch = "success_2cm" in get_domain(env_id).table_columns
+    taxi = "policy" in get_domain(env_id).table_columns
     head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13}"
     if fetch:
         head += f" {'2cm (%)':>7}"
