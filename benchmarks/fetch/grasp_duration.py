@@ -15,11 +15,11 @@ import json
 import sys
 
 import numpy as np
+from sv_paired import ZONES
 
 from precondrl.agents.sac_her import _actor
 from precondrl.domains import fetch
 from precondrl.experiments.runs import load_agent
-from sv_paired import ZONES
 
 
 def main() -> None:
