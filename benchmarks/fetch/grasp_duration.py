@@ -17,7 +17,6 @@ import sys
 import numpy as np
 from sv_paired import ZONES
 
-from precondrl.agents.sac_her import _actor
 from precondrl.domains import fetch
 from precondrl.experiments.runs import load_agent
 
@@ -27,7 +26,7 @@ def main() -> None:
     agent, _ = load_agent(run, "sv")
     bn = fetch.make_bn(ZONES["capture"])
     durations, unfinished = [], 0
-    with _actor(agent.model, True):
+    with agent.model.averaged_actor():  # the averaged actor, as the evaluations use
         env = fetch.make_env("baseline")
         for k in range(episodes):
             obs, _ = env.reset(seed=eval_seed + k)
