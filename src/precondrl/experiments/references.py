@@ -1,4 +1,4 @@
-"""Reference rows: what a variant's design gives for free, measured with no learning at all.
+r"""Reference rows: what a variant's design gives for free, measured with no learning at all.
 
 * Fetch ``p_controller_targets``: :class:`~precondrl.domains.fetch.ProportionalController`
   (``a = clip(10 (desired_goal - achieved_goal), -1, 1)``) on ``make_env("se_targets")``, whose goal
@@ -23,7 +23,7 @@ and ``meta.json`` (commit, versions), so ``precondrl table`` and ``precondrl rep
 any evaluated run and nothing is computed when a table is printed. Make them with::
 
     python -m precondrl.experiments.references fetch-pick-place --results benchmarks/results
-    python -m precondrl.experiments.references astoria-taxi --results benchmarks/results \\
+    python -m precondrl.experiments.references astoria-taxi --results benchmarks/results \
         --from-run benchmarks/results/astoria-taxi/se-s0
 """
 
@@ -185,8 +185,10 @@ def write_results(results_dir: str | Path, env_id: str, method: str, results: Se
 
 def write_fetch_reference(results_dirs: Sequence[str | Path], episodes: int = 100, seeds: Sequence[int] = DEFAULT_SEEDS,
                           command: str = "") -> list[Path]:
-    """Evaluate ``p_controller_targets`` on ``seeds`` once and write its result folders under every folder of
-    ``results_dirs`` (see the module docstring)."""
+    """Evaluate ``p_controller_targets`` on ``seeds`` once and write its result folders.
+
+    They go under every folder of ``results_dirs`` (see the module docstring).
+    """
     res = [evaluate_p_controller(episodes, int(s)) for s in seeds]
     return [p for d in results_dirs for p in write_results(d, FETCH_ENV, FETCH_REFERENCE, res, command)]
 

@@ -359,8 +359,9 @@ def parse_suite(data: Mapping[str, Any], source: str = "<suite>") -> Suite:
 
 
 def suite_path(spec: str | Path) -> Path:
-    """The file of a suite: ``quick`` / ``paper`` from ``benchmarks/suites/`` (the working directory's, else this
-    checkout's), or a ``.toml`` path.
+    """The file of a suite: ``quick`` / ``paper`` from ``benchmarks/suites/``, or a ``.toml`` path.
+
+    The suites folder is the working directory's, else this checkout's.
 
     Raises:
         SuiteError: no such suite.
@@ -447,8 +448,9 @@ def _pairs(table: Mapping[str, Any]) -> list[str]:
 
 
 def train_command(cell: Cell, run: str | Path, resume: bool = False, python: str | None = None) -> list[str]:
-    """The ``precondrl train`` command line of a cell (a resume passes only ``checkpoint_every``, which a resume
-    may change, as ``benchmarks/cells.sh`` does).
+    """The ``precondrl train`` command line of a cell.
+
+    A resume passes only ``checkpoint_every``, which a resume may change, as ``benchmarks/cells.sh`` does.
 
     Example:
         >>> cell = Cell("astoria-taxi", "se", 1, 50_000, {"lr": 0.003, "checkpoint_every": 1000})
@@ -541,8 +543,10 @@ def _check_config(cell: Cell, folder: Path) -> None:
 
 
 def cell_state(cell: Cell, run: Path, dest: Path) -> str:
-    """What a cell still needs: ``done`` (its result folder is complete: skipped), ``copy`` (trained and
-    evaluated), ``evaluate`` (trained), ``resume`` (a run was started: its checkpoint is continued) or ``train``.
+    """What a cell still needs: ``done``, ``copy``, ``evaluate``, ``resume`` or ``train``.
+
+    ``done``: its result folder is complete (skipped); ``copy``: trained and evaluated; ``evaluate``:
+    trained; ``resume``: a run was started (its checkpoint is continued); ``train``: nothing yet.
 
     Raises:
         SuiteError: the run or result folder holds another cell (other seed, steps, method or ``--set`` keys).
@@ -589,8 +593,9 @@ def trained_steps(run: Path) -> int:
 
 
 def cell_progress(cell: Cell, run: Path, dest: Path) -> tuple[float, str]:
-    """``(fraction done, what it is doing)`` of a cell, read from its files (so it works for any backend whose
-    files the driver sees).
+    """``(fraction done, what it is doing)`` of a cell, read from its files.
+
+    Reading files works for any backend whose files the driver sees.
 
     Example:
         >>> cell_progress(Cell("astoria-taxi", "se", 0, 100), Path("/nonexistent/r"), Path("/nonexistent/d"))
@@ -679,8 +684,11 @@ def _wait(proc: subprocess.Popen[bytes]) -> tuple[int, float]:
 
 
 def _step_env(cell: Cell) -> dict[str, str]:
-    """The environment of a cell's subprocesses: this one's, with ``OMP_NUM_THREADS`` = the cell's CPUs unless
-    set (as Ray sets it for a task), so that two cells on two cores do not each spin a thread per core."""
+    """The environment of a cell's subprocesses: this one's, with ``OMP_NUM_THREADS`` = the cell's CPUs.
+
+    Unless already set (as Ray sets it for a task): two cells on two cores then do not each spin a
+    thread per core.
+    """
     return {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", str(max(1, int(cell.num_cpus))))}
 
 
@@ -717,9 +725,10 @@ def _replace_with(dest: Path, write: Any) -> None:
 
 
 def copy_results(run: Path, dest: Path) -> None:
-    """Copy a cell's result files from its run folder to ``dest`` (as ``benchmarks/cells.sh`` does; traces gzipped
-    with no name or time in the header, so the same trace gives the same bytes). ``meta.json`` goes last: a
-    result folder with it is complete.
+    """Copy a cell's result files from its run folder to ``dest`` (as ``benchmarks/cells.sh`` does).
+
+    Traces are gzipped with no name or time in the header, so the same trace gives the same bytes.
+    ``meta.json`` goes last: a result folder with it is complete.
     """
     dest.mkdir(parents=True, exist_ok=True)
     files = [run / "config.json", *sorted(run.glob("eval_*.json"))]
@@ -735,8 +744,9 @@ def copy_results(run: Path, dest: Path) -> None:
 
 
 def run_cell(job: CellJob) -> CellOutcome:
-    """Bring one cell to done: train or resume (unless finished), evaluate what is not yet evaluated, copy the
-    result files. Idempotent: it looks at the files again, whatever ``job.state`` says. Runs the steps as
+    """Bring one cell to done: train or resume, evaluate what is not yet evaluated, copy the result files.
+
+    Idempotent: it looks at the files again, whatever ``job.state`` says. Runs the steps as
     ``python -m precondrl.cli`` subprocesses of this process's interpreter (a Ray worker's own, on a cluster).
 
     Returns:
@@ -801,8 +811,11 @@ def plan(cells: Iterable[Cell], runs: str | Path, results: str | Path, strict: b
 
 @dataclass
 class Snapshot:
-    """The progress of every cell being run, and of all of them (``fraction`` weighted by each cell's
-    :attr:`Cell.weight`; ``eta_s`` from the rate since the start, None until there is one)."""
+    """The progress of every cell being run, and of all of them.
+
+    ``fraction`` is weighted by each cell's :attr:`Cell.weight`; ``eta_s`` comes from the rate since
+    the start (None until there is one).
+    """
 
     cells: dict[str, tuple[float, str]]
     fraction: float
@@ -861,9 +874,17 @@ def _clock(seconds: float | None) -> str:
 class Display(Protocol):
     """Where ``reproduce`` reports: events (a cell started, finished, failed) and periodic progress."""
 
-    def event(self, text: str) -> None: ...
-    def update(self, snap: Snapshot) -> None: ...
-    def close(self) -> None: ...
+    def event(self, text: str) -> None:
+        """Report one event (a line)."""
+        ...
+
+    def update(self, snap: Snapshot) -> None:
+        """Show the progress of every running cell and of all of them."""
+        ...
+
+    def close(self) -> None:
+        """End the display (a live one stops redrawing)."""
+        ...
 
 
 class PlainDisplay:
@@ -999,8 +1020,10 @@ def _drive(jobs: Sequence[CellJob], backend: Any, display: Display, poll_s: floa
 
 
 def write_tables(cells: Iterable[Cell], results: str | Path, suite: str, banner: str | None) -> list[str]:
-    """``table.txt`` (``precondrl table ENV``, under the suite's banner) and ``table.json`` (the rows, each with
-    ``suite`` and ``suite_note``) in ``RESULTS/[GROUP/]ENV/`` for every (group, env) of ``cells`` with results.
+    """Write ``table.txt`` and ``table.json`` in ``RESULTS/[GROUP/]ENV/`` for every (group, env) of ``cells`` with results.
+
+    ``table.txt`` is ``precondrl table ENV`` under the suite's banner; ``table.json`` the rows, each
+    with ``suite`` and ``suite_note``.
 
     Returns:
         The paths of the text tables written.
@@ -1123,8 +1146,9 @@ def reproduce(suite: str | Path | Suite, *, env: str | None = None, seeds: int |
               address: str | None = None, jobs: int | None = None, results: str | Path | None = None,
               runs: str | Path | None = None, report: bool = True, dry_run: bool = False,
               display: Display | None = None, poll_s: float = 1.0, stream: TextIO | None = None) -> Summary:
-    """Run a suite: every cell to done (skipping finished ones, resuming interrupted ones), then the tables and
-    the report.
+    """Run a suite: every cell to done, then the tables and the report.
+
+    Finished cells are skipped, interrupted ones resumed.
 
     Args:
         suite: ``quick``, ``paper``, a suite file, or a :class:`Suite`.
