@@ -192,7 +192,8 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 def _cmd_train(a: argparse.Namespace) -> None:
     from precondrl.experiments.registry import get_domain
-    from precondrl.experiments.runs import read_config, resolve_cell, train
+    from precondrl.experiments.run_config import RunConfig
+    from precondrl.experiments.runs import resolve_cell, train
 
     given = {"placement": a.placement, "steps": a.steps, "seed": a.seed}
 
@@ -203,7 +204,7 @@ def _cmd_train(a: argparse.Namespace) -> None:
     cell["placement"], _ = resolve_cell(get_domain(a.env), cell["placement"], a.agent)  # fails before any file
     out = a.out or Path("runs") / a.env / f"{cell['placement']}-s{cell['seed']}"
     if a.resume:  # what the command line leaves out comes from the run
-        cell = filled(read_config(out))
+        cell = filled(RunConfig.from_json(out).to_dict())
     run = train(a.env, cell["placement"], cell["steps"], cell["seed"], out, resume=a.resume, progress=not a.no_progress,
                 max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set), agent=a.agent)
     print(f"run written to {run}")

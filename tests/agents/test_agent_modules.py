@@ -77,3 +77,22 @@ def test_sac_module_keeps_the_names_checkpoints_and_scripts_use():
     assert sac_her._write_action_log is action_log.write_action_log  # benchmarks/fetch/repair_action_log.py
     assert sac_her.ACTION_LOG == action_log.ACTION_LOG and sac_her.export_action_log is action_log.export_action_log
     assert sac_her.SUCCESS_RADIUS == SUCCESS_2CM  # the agent's success_2cm is the domain's
+
+
+def test_every_agent_class_offers_the_agent_protocol():
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("networkx")
+    import inspect
+
+    from precondrl.agents.ppo_rnd import PPORND
+    from precondrl.agents.sac_her import SACHERAgent
+    from precondrl.agents.sb3 import MaskablePPOAgent
+    from precondrl.domains.astoria.gnn_trainer import GNNRunAgent
+
+    for cls in (PPORND, SACHERAgent, MaskablePPOAgent, GNNRunAgent):
+        for name in ("learn", "act", "save", "load"):
+            assert callable(getattr(cls, name, None)), (cls.__name__, name)
+        assert isinstance(cls.checkpoint, str)
+        learn = inspect.signature(cls.learn).parameters
+        assert {"run_dir", "resume", "progress"} <= set(learn), cls.__name__
+        assert "masks" in inspect.signature(cls.act).parameters, cls.__name__
