@@ -96,3 +96,24 @@ def test_every_agent_class_offers_the_agent_protocol():
         learn = inspect.signature(cls.learn).parameters
         assert {"run_dir", "resume", "progress"} <= set(learn), cls.__name__
         assert "masks" in inspect.signature(cls.act).parameters, cls.__name__
+
+
+def test_every_precondrl_name_a_benchmark_script_imports_still_resolves():
+    """Scripts under benchmarks/ keep working across the splits (re-exports, compatibility names)."""
+    import importlib
+
+    for mod in ("torch", "stable_baselines3", "networkx", "gymnasium_robotics", "minigrid"):
+        pytest.importorskip(mod)
+    root = AGENTS.parents[2] / "benchmarks"
+    missing = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("precondrl"):
+                module = importlib.import_module(node.module)
+                for alias in node.names:
+                    if not hasattr(module, alias.name):
+                        try:
+                            importlib.import_module(f"{node.module}.{alias.name}")
+                        except ImportError:
+                            missing.append(f"{path.relative_to(root)}: {node.module}.{alias.name}")
+    assert not missing, missing

@@ -123,6 +123,9 @@ def _build_agent(config: RunConfig | dict[str, Any], eval_placement: str | None 
     return dom.build_agent(dom, cfg, eval_placement or dom.trained_placement(cfg.placement))  # type: ignore[no-any-return]
 
 
+_build_sac = _build_agent  # the name the Fetch action-log scripts (benchmarks/fetch/) import
+
+
 def _agent_config(agent: str, steps: int, seed: int, overrides: dict[str, Any]) -> dict[str, Any]:
     """The agent's config for ``config.json`` (:meth:`~precondrl.agents.base.AgentSpec.config`)."""
     return agent_spec(agent).config(steps, seed, overrides)  # type: ignore[no-any-return]
