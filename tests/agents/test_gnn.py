@@ -103,6 +103,7 @@ def test_bad_inputs_raise(graph):
         r.add_episode([0, 1], [0], [1, 2], [3, 3])
 
 
+@pytest.mark.expensive
 def test_return_bound_lifts_td_targets_to_the_real_return(net):
     tr = GNNHERTrainer(_tiny(steps=400, learning_starts=200, train_every=10_000, return_bound=True))
     tr.train()
@@ -157,6 +158,7 @@ def _random_walk_success(net, trips, seed=0):
     return evaluate_policy(net, walk, trips, placement="se")["success_rate"]
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("cost_loss", [0.0, 1.0])
 def test_tiny_vin_training_learns_the_move_costs(net, cost_loss):
     """The VIN plans by construction (even untrained it routes by hop count), so what training must
@@ -177,6 +179,7 @@ def test_tiny_vin_training_learns_the_move_costs(net, cost_loss):
     assert row["spl"] > spl0 and row["success_rate"] >= 0.95
 
 
+@pytest.mark.expensive
 def test_tiny_training_beats_random_walk(net):
     tr = GNNHERTrainer(_tiny(steps=6000, iterations=8, seed=0))
     tr.train()
@@ -187,6 +190,7 @@ def test_tiny_training_beats_random_walk(net):
     assert row["n_trips"] == 60 and row["env_steps"] >= 6000
 
 
+@pytest.mark.expensive
 def test_sv_training_is_bn_unaware_and_sl_learns_the_rule(net):
     sv = GNNHERTrainer(_tiny(placement="sv", steps=1500))
     envs = sv._make_envs()
@@ -206,6 +210,7 @@ def test_sv_training_is_bn_unaware_and_sl_learns_the_rule(net):
     assert sl.sl_action(obs, q_row) == u.PICKUP
 
 
+@pytest.mark.expensive
 def test_checkpoint_resume_continues_exactly(tmp_path, net):
     run = tmp_path / "run"
     tr = GNNHERTrainer(_tiny(steps=1500), run_dir=run)
@@ -230,6 +235,7 @@ def test_trained_policy_drives_an_se_episode(net):
     assert res.steps >= 1
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("placement", ["se", "sl"])
 def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(tmp_path, net, placement):
     cfg = dict(steps=2500, checkpoint_every=700, log_every=500, table_refresh=300, placement=placement)

@@ -96,6 +96,7 @@ def test_bad_energy_settings_are_refused(bad):
         _buffer(**bad)
 
 
+@pytest.mark.expensive
 def test_her_priority_is_validated_and_trains_and_resumes_end_to_end(tmp_path):  # sb3; sbx calls the same sample()
     with pytest.raises(ValueError, match="her_priority"):
         SACHERConfig(her_priority="td")

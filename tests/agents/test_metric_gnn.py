@@ -132,6 +132,7 @@ def _distances(graph: GraphTensors, goals: list[int]) -> np.ndarray:
     return np.stack(out)
 
 
+@pytest.mark.expensive
 def test_tiny_training_moves_the_values_towards_the_route_costs(zone7_net):
     torch.manual_seed(4)
     cfg = GNNHERConfig(graph="astoria-zone7", arch="metric", hidden=16, iterations=4, embed=8, steps=4000, n_envs=4,

@@ -62,6 +62,7 @@ def test_under_sv_a_blocked_draw_falls_back_to_a_non_structural_action():
     assert all(kept[i, a] for i, a in enumerate(det))
 
 
+@pytest.mark.expensive
 def test_tiny_se_training_learns():
     agent = PPORND(se_env, PPORNDConfig(total_steps=12_800, seed=0, **TINY))
     rows = agent.learn()
@@ -92,6 +93,7 @@ def _sl_env():
     return gym.wrappers.FlattenObservation(PreconditionFeatures(Observer(KeyDoorLine(max_steps=30), key_door_bn())))
 
 
+@pytest.mark.expensive
 def test_sl_head_learns_the_bn_labels():
     bn = key_door_bn()
     sl = SLSpec(bn, tail=bn.feature_dim + bn.n_subgoals + 1)
@@ -152,6 +154,7 @@ def test_needs_flat_box_observations():
         PPORND(lambda: PreconditionFeatures(Enforcer(KeyDoorLine(), key_door_bn())), PPORNDConfig(**TINY))
 
 
+@pytest.mark.expensive
 def test_async_rollouts_learn_and_are_reproducible():
     cfg = dict(total_steps=12_800, seed=0, async_rollout=True, **TINY)
     rows = PPORND(se_env, PPORNDConfig(**cfg)).learn()
@@ -172,6 +175,7 @@ def test_async_worker_errors_reach_the_learner():
         PPORND(lambda: _Explodes(se_env()), PPORNDConfig(total_steps=1024, async_rollout=True, **TINY)).learn()
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("async_rollout", [False, True])
 def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run(tmp_path, async_rollout):
     import json

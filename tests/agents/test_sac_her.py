@@ -18,6 +18,7 @@ BACKENDS = ["sb3", pytest.param("sbx", marks=pytest.mark.skipif(importlib.util.f
                                                                  reason="sbx-rl not installed"))]
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_tiny_sac_her_with_se_trains_end_to_end(tmp_path, backend):
     agent = SACHERAgent(lambda: make_env("se"), SACHERConfig(**TINY, backend=backend), {"sv_probe": lambda: make_env("se")})
@@ -45,6 +46,7 @@ def _kill_after_each_checkpoint(monkeypatch):
     monkeypatch.setattr(SACHERAgent, "save_checkpoint", save_then_stop)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypatch, backend):
     cfg = SACHERConfig(**{**TINY, "total_steps": 400, "checkpoint_every": 320, "eval_every": 10**9,
@@ -77,6 +79,7 @@ def test_an_interrupted_run_resumes_from_its_action_log_alone(tmp_path, monkeypa
     assert new.ep_start[n, 0] == 300
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_action_log_replays_the_env_resets_of_earlier_resumes_from_the_pickle(tmp_path, monkeypatch, backend):
     cfg = SACHERConfig(**{**TINY, "total_steps": 800, "checkpoint_every": 320, "eval_every": 10**9,
@@ -103,6 +106,7 @@ def test_an_action_log_replays_the_env_resets_of_earlier_resumes_from_the_pickle
         assert np.array_equal(getattr(new, name)[:n], getattr(old, name)[:n])
 
 
+@pytest.mark.expensive
 def test_a_tampered_or_mismatched_action_log_is_refused(tmp_path):
     cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9})
     SACHERAgent(lambda: make_env("se"), cfg).learn(tmp_path / "run")
@@ -131,6 +135,7 @@ def test_a_tampered_or_mismatched_action_log_is_refused(tmp_path):
         SACHERAgent(lambda: make_env("se"), cfg).learn(run, resume=True)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("algo", ["sac", "tqc"])
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_replay_buffer_stores_the_executed_gripper_value(backend, algo):
@@ -159,6 +164,7 @@ def test_unknown_backend_is_refused():
         SACHERConfig(algo="tqc", backend="sb3", critic_layer_norm=True)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_tqc_resumes_as_tqc(tmp_path, backend):  # its executed actions: test_replay_buffer_stores_the_executed_...
     cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend, "algo": "tqc"})
@@ -187,6 +193,7 @@ def _layer_norms(model):
     return count(model.critic) + count(model.critic_target), count(model.actor)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_critic_layer_norm_puts_layernorm_in_the_critics_only(tmp_path, backend):
     base = {**TINY, "total_steps": 150, "eval_every": 10**9, "backend": backend}
@@ -202,6 +209,7 @@ def test_critic_layer_norm_puts_layernorm_in_the_critics_only(tmp_path, backend)
     assert _layer_norms(resumed.model) == (critic_ln, 0) and resumed.model.num_timesteps == 200
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_random_actions_are_seeded_and_stored(backend):
     cfg = SACHERConfig(**{**TINY, "total_steps": 150, "eval_every": 10**9, "random_eps": 1.0, "backend": backend})
@@ -216,6 +224,7 @@ def test_random_actions_are_seeded_and_stored(backend):
     assert np.allclose(stored, np.stack(expected).astype(np.float32))
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_held_random_actions_run_in_seeded_segments_that_end_with_the_episode(backend):
     hold = 4
@@ -241,6 +250,7 @@ def test_held_random_actions_run_in_seeded_segments_that_end_with_the_episode(ba
     assert 150 / hold < runs < 150  # held segments, of mean length (1 + hold) / 2
 
 
+@pytest.mark.expensive
 def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_path):
     cfg = SACHERConfig(**{**TINY, "normalize_obs": True})
     agent = SACHERAgent(lambda: make_env("baseline"), cfg)
@@ -261,6 +271,7 @@ def test_normalized_observations_are_checkpointed_and_used_at_evaluation(tmp_pat
         SACHERAgent(lambda: make_env("baseline"), cfg).load(tmp_path / "run" / "checkpoint.zip")
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_policy_average_is_evaluated_saved_and_leaves_training_unchanged(tmp_path, backend):
     cfg = SACHERConfig(**{**TINY, "backend": backend, "policy_ema": 0.9})

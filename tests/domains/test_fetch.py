@@ -179,6 +179,7 @@ def test_verifier_overrides_the_gripper_and_traces():
     assert info["precond"]["event"].kind == "blocked" and info["precond"]["executed_action"][3] == 1.0
 
 
+@pytest.mark.expensive
 def test_sl_head_learns_the_grasp_and_stands_still_while_closing():
     """SL (with g* targets): P_psi learns GRASP from the BN labels on scripted reaching, then closes
     the gripper by itself, with no mask, and the arm stands still for the first steps of a closing."""

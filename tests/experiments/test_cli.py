@@ -28,6 +28,7 @@ def test_bn_command_draws(tmp_path, capsys):
     assert "toggle_door" in (tmp_path / "bn.dot").read_text()
 
 
+@pytest.mark.expensive
 def test_train_eval_table_end_to_end(tmp_path, capsys):
     results = tmp_path / "results" / ENV
     for placement in ("se", "baseline"):
@@ -61,6 +62,7 @@ def test_train_eval_table_end_to_end(tmp_path, capsys):
     assert main(["eval", str(run), "--placement", "sv", "--episodes", "2"]) == 2
 
 
+@pytest.mark.expensive
 def test_resume_errors(tmp_path, capsys):
     assert main(["train", ENV, "--placement", "se", "--out", str(tmp_path / "none"), "--resume", "--no-progress"]) == 2
     assert "no config.json" in capsys.readouterr().err
@@ -127,6 +129,7 @@ def test_table_with_no_results_is_empty(tmp_path):
     assert collect_rows(ENV, tmp_path) == []
 
 
+@pytest.mark.expensive
 def test_demo_runs_end_to_end(tmp_path, capsys):
     from precondrl.experiments.demo import demo
 
@@ -137,6 +140,7 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert (tmp_path / "demo" / "bn.png").exists() and (tmp_path / "demo" / "se-s0" / "trace_se.jsonl").exists()
 
 
+@pytest.mark.expensive
 def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
     run = tmp_path / "results" / "astoria-taxi" / "se-s0"
     assert main(["train", "astoria-taxi", "--placement", "se", "--steps", "1500", "--out", str(run), "--no-progress",
@@ -159,6 +163,7 @@ FETCH_TINY = ["--set", "learning_starts=100", "batch_size=32", "net_arch=[32, 32
               "eval_every=200", "eval_episodes=1", "checkpoint_every=1000000000"]
 
 
+@pytest.mark.expensive
 def test_fetch_sl_resumes_its_head_and_its_metrics(tmp_path, capsys):
     pytest.importorskip("gymnasium_robotics")
     import torch

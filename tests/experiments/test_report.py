@@ -388,11 +388,13 @@ def _assert_renders(page: Path, screenshot: Path, n_images: int | None = None) -
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
 
 
+@pytest.mark.expensive
 def test_report_renders_in_headless_chromium(report, tmp_path):
     _, page, _ = report
     _assert_renders(page, tmp_path / "report.png", n_images=6)
 
 
+@pytest.mark.expensive
 def test_committed_canonical_report_renders_in_headless_chromium(tmp_path):
     page = REPO / "benchmarks" / "report" / "index.html"
     if not page.exists():

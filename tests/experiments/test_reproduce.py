@@ -290,6 +290,7 @@ def test_finished_cells_are_skipped_and_tables_carry_the_banner(tmp_path: Path, 
     assert [c["planned"] for c in manifest["cells"]] == ["done", "done"]
 
 
+@pytest.mark.expensive
 def test_an_interrupted_cell_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     from precondrl.experiments.runs import train
 

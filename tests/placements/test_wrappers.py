@@ -169,6 +169,7 @@ def test_features_wrapper_and_jsonl_trace(tmp_path):
         PreconditionFeatures(KeyDoorLine())
 
 
+@pytest.mark.expensive
 def test_se_works_unchanged_with_sb3_ppo_and_dqn():
     from stable_baselines3 import DQN, PPO
 
@@ -183,6 +184,7 @@ def test_se_works_unchanged_with_sb3_ppo_and_dqn():
         assert PICKUP in received or TOGGLE in received or len(received) > 0
 
 
+@pytest.mark.expensive
 def test_maskable_ppo_reads_action_masks_through_wrappers():
     from sb3_contrib import MaskablePPO
     from sb3_contrib.common.maskable.utils import get_action_masks
