@@ -24,7 +24,7 @@ any evaluated run and nothing is computed when a table is printed. Make them wit
 
     python -m precondrl.experiments.references fetch-pick-place --results benchmarks/results
     python -m precondrl.experiments.references astoria-taxi --results benchmarks/results \
-        --from-run benchmarks/results/astoria-taxi/se-s0
+        --from-run benchmarks/results/astoria-taxi/se_vin-s0
 """
 
 from __future__ import annotations

@@ -1,0 +1,49 @@
+"""``precondrl reproduce`` names a cell's result folder after its table row, as the shell scripts do.
+
+A taxi cell trained with ``arch = "vin"`` (GoalVIN) is the table's ``se_vin`` row, so its result folder is
+``astoria-taxi/se_vin-sSEED`` (``benchmarks/astoria_taxi.sh``'s), never ``se-sSEED``, where the paper's GNN cells
+belong; its run directory keeps the cell's own ``METHOD-sSEED``.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from precondrl.experiments import reproduce as rp
+from precondrl.experiments.reproduce import Cell
+
+ROOT = Path(__file__).resolve().parents[2]
+VIN = {"arch": "vin", "iterations": 80}
+
+
+@pytest.mark.parametrize(("cell", "result_key"), [
+    (Cell("astoria-taxi", "se", 1, 100, VIN), "astoria-taxi/se_vin-s1"),
+    (Cell("astoria-taxi", "sl", 0, 100, {"arch": "mpnn"}), "astoria-taxi/sl-s0"),
+    (Cell("astoria-taxi", "sv", 2, 100), "astoria-taxi/sv-s2"),
+    (Cell("minigrid-om-1dlh", "baseline", 0, 100, {"arch": "vin"}, group="1m"), "1m/minigrid-om-1dlh/baseline-s0"),
+    (Cell("fetch-pick-place", "se_targets", 0, 100), "fetch-pick-place/se_targets-s0"),
+])
+def test_the_result_folder_is_the_table_row(cell: Cell, result_key: str) -> None:
+    assert cell.result_key == result_key
+    assert cell.key == "/".join(p for p in (cell.group, cell.env, cell.name) if p)
+
+
+def test_a_job_writes_its_results_under_the_row_and_runs_under_the_method(tmp_path: Path) -> None:
+    [job] = rp.plan([Cell("astoria-taxi", "se", 0, 100, VIN)], tmp_path / "runs", tmp_path / "res")
+    assert Path(job.run) == (tmp_path / "runs" / "astoria-taxi" / "se-s0").resolve()
+    assert Path(job.dest) == (tmp_path / "res" / "astoria-taxi" / "se_vin-s0").resolve()
+
+
+def test_every_committed_paper_cell_is_done(tmp_path: Path) -> None:
+    results = ROOT / "benchmarks" / "results"
+    if not (results / "astoria-taxi").is_dir():
+        pytest.skip("no committed results under benchmarks/results")
+    suite = rp.load_suite("paper")
+    jobs = rp.plan(suite.cells, tmp_path / "runs", results)
+    assert {j.cell.key: j.state for j in jobs} == {c.key: "done" for c in suite.cells}
+    out = io.StringIO()
+    rp.reproduce(suite, runs=tmp_path / "runs", dry_run=True, stream=out)
+    assert out.getvalue().count(": done\n") == len(suite.cells)
