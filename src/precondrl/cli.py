@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="agent hyper-parameter overrides (repeatable: --set a=1 --set b=2 = --set a=1 b=2)")
     t.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                    help="domain options, e.g. Fetch thresholds (--env-set hover=0.04)")
+    t.add_argument("--apparatus", default=None, metavar="NAME",
+                   help="a named apparatus of ENV (agent --set keys and domain options; precondrl config ENV lists "
+                        "them), e.g. deep-utd2-ln-ebp-rank; --set and --env-set keys override its")
     t.add_argument("--no-progress", action="store_true")
 
     e = sub.add_parser("eval", help="success and normalised return of a run on fresh seeds")
@@ -206,7 +209,8 @@ def _cmd_train(a: argparse.Namespace) -> None:
     if a.resume:  # what the command line leaves out comes from the run
         cell = filled(RunConfig.from_json(out).to_dict())
     run = train(a.env, cell["placement"], cell["steps"], cell["seed"], out, resume=a.resume, progress=not a.no_progress,
-                max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set), agent=a.agent)
+                max_steps=a.max_steps, agent_overrides=_overrides(a.set), env_config=_overrides(a.env_set), agent=a.agent,
+                apparatus=a.apparatus)
     print(f"run written to {run}")
 
 

@@ -7,15 +7,17 @@ import typing
 
 import pytest
 
+from precondrl.experiments.apparatus import UnknownApparatusError, apparatus_of
 from precondrl.experiments.config_doc import (
     AGENTS,
-    TRAIN_FLAGS,
     UnknownAgentError,
     add_config_parser,
     attribute_docs,
     config_class,
     describe,
+    fixed_config,
     run_config,
+    train_flags,
 )
 from precondrl.experiments.registry import DOMAINS, get_domain
 
@@ -45,17 +47,31 @@ def _json_default(f):
     return list(value) if isinstance(value, tuple) else value
 
 
-@pytest.mark.parametrize("agent", sorted(AGENTS))
-def test_every_config_field_has_a_docstring(agent):
+def _documented_classes():
+    """Every agent's config class and, where it has one, its fixed hyper-parameters' class (MaskablePPO's)."""
+    out = [(agent, config_class(agent)) for agent in sorted(AGENTS)]
+    return out + [(agent, type(fixed_config(agent))) for agent in sorted(AGENTS) if fixed_config(agent) is not None]
+
+
+@pytest.mark.parametrize(("agent", "cls"), _documented_classes(), ids=lambda x: getattr(x, "__name__", x))
+def test_every_config_field_has_a_docstring(agent, cls):
     """The guard that keeps the configs documented: a new field without an attribute docstring fails here."""
-    cls = config_class(agent)
     docs = attribute_docs(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     missing = [n for n in names if not docs.get(n, "").strip()]
     assert not missing, f"{cls.__name__} fields without an attribute docstring: {missing}"
     assert set(docs) <= set(names)  # no docstring under something that is not a field
-    flags = TRAIN_FLAGS[agent]
-    assert set(flags) <= set(names)
+    if cls is config_class(agent):
+        flags = train_flags(agent)
+        assert set(flags) <= set(names)
+
+
+def test_maskable_ppo_has_a_documented_fixed_config():
+    assert "maskable_ppo" in AGENTS
+    fixed = fixed_config("maskable_ppo")
+    assert fixed is not None and dataclasses.is_dataclass(fixed)
+    assert {"n_steps", "batch_size", "learning_rate", "gamma", "ent_coef"} <= {f.name for f in dataclasses.fields(fixed)}
+    assert fixed_config("ppo_rnd") is None
 
 
 @pytest.mark.parametrize("agent", sorted(AGENTS))
@@ -63,7 +79,7 @@ def test_literal_options_are_validated_with_the_options_named(agent):
     cls = config_class(agent)
     hints = typing.get_type_hints(cls)
     literals = {n: typing.get_args(t) for n, t in hints.items() if typing.get_origin(t) is typing.Literal}
-    if agent != "ppo_rnd":
+    if agent not in ("ppo_rnd", "maskable_ppo"):  # MaskablePPO's runs record PPO + RND's config
         assert literals  # the string options are Literal types
     for name, options in literals.items():
         assert getattr(cls(), name) in options
@@ -118,7 +134,7 @@ def test_json_has_the_same_fields_and_defaults(env, capsys):
     for f in fields:  # each default, printed as JSON, is what --set KEY=VALUE parses back to
         assert json.loads(json.dumps(f["default"])) == f["default"]
         assert f["choices"] is None or f["default"] in f["choices"]
-    assert {f["name"]: f["train_flag"] for f in fields if f["train_flag"]} == TRAIN_FLAGS[dom.agent]
+    assert {f["name"]: f["train_flag"] for f in fields if f["train_flag"]} == train_flags(dom.agent)
     assert "checkpoint_every" in desc["resume_keys"]
 
 
@@ -141,6 +157,43 @@ def test_unknown_env_or_agent_exits_nonzero_naming_the_options(capsys):
     assert "'dqn'" in err and all(agent in err for agent in AGENTS)
     with pytest.raises(UnknownAgentError, match="ppo_rnd"):
         describe("astoria-taxi", "dqn")
+
+
+def test_maskable_ppo_config_on_minigrid(capsys):
+    _domain("minigrid-om-1dlh")
+    rc, out, _ = _run(["minigrid-om-1dlh", "--agent", "maskable_ppo"], capsys)
+    assert rc == 0
+    assert out.splitlines()[0].startswith("minigrid-om-1dlh: agent maskable_ppo (the domain's agent is ppo_rnd)")
+    assert "Fixed hyper-parameters" in out and "MaskablePPOConfig" in out
+    fixed = fixed_config("maskable_ppo")
+    for f in dataclasses.fields(fixed):
+        assert f"{f.name}: {f.type} = {json.dumps(getattr(fixed, f.name))}" in out.splitlines()
+    rc, out, _ = _run(["minigrid-om-1dlh", "--agent", "maskable_ppo", "--json"], capsys)
+    desc = json.loads(out)
+    assert desc["fixed"]["config_class"].endswith("MaskablePPOConfig")
+    assert {f["name"]: f["default"] for f in desc["fixed"]["fields"]} == dataclasses.asdict(fixed)
+
+
+def test_config_lists_the_envs_apparatus_and_shows_one(capsys):
+    _domain("fetch-pick-place")
+    rc, out, _ = _run(["fetch-pick-place"], capsys)
+    assert rc == 0
+    names = [a.name for a in apparatus_of("fetch-pick-place")]
+    assert "deep-utd2-ln-ebp-rank" in names
+    assert all(any(line.startswith(f"  {n}: ") for line in out.splitlines()) for n in names)
+    rc, out, _ = _run(["fetch-pick-place", "--apparatus", "deep-utd2-ln-ebp-rank", "--json"], capsys)
+    assert rc == 0
+    desc = json.loads(out)
+    assert desc["applied_apparatus"]["name"] == "deep-utd2-ln-ebp-rank"
+    values = {f["name"]: f["apparatus_value"] for f in desc["fields"] if "apparatus_value" in f}
+    assert values == desc["applied_apparatus"]["agent_overrides"]
+    assert values["net_arch"] == [256, 256, 256] and values["her_priority"] == "energy_rank"
+    rc, out, _ = _run(["fetch-pick-place", "--apparatus", "deep-utd2-ln-ebp-rank"], capsys)
+    assert "net_arch: tuple[int, ...] = [256, 256]  [apparatus: [256, 256, 256]]" in out.splitlines()
+    rc, out, err = _run(["fetch-pick-place", "--apparatus", "nope"], capsys)
+    assert rc == 2 and not out and "'nope'" in err and "deep-utd2-ln-ebp-rank" in err
+    with pytest.raises(UnknownApparatusError, match="configures sac_her"):
+        describe("fetch-pick-place", "ppo_rnd", "deep-utd2-ln-ebp-rank")
 
 
 @dataclasses.dataclass

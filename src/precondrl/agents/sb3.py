@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,37 @@ from precondrl.agents.ppo_rnd import PPORNDConfig
 from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["SPEC", "MaskablePPOAgent", "build"]
+__all__ = ["FIXED_CONFIG", "SPEC", "MaskablePPOAgent", "MaskablePPOConfig", "build"]
+
+
+@dataclass(frozen=True)
+class MaskablePPOConfig:
+    """The hyper-parameters :class:`MaskablePPOAgent` gives sb3-contrib's MaskablePPO (fixed: ``--set`` does not reach them)."""
+
+    hidden: int = 128
+    """Width of each of the two hidden layers of the policy and value MLPs."""
+    n_envs: int = 16
+    """Envs stepped in turn (a ``DummyVecEnv``), as PPO + RND's 16."""
+    n_steps: int = 128
+    """Env steps per env in one rollout (16 x 128 = 2,048 per update)."""
+    batch_size: int = 512
+    """Minibatch size of the PPO update."""
+    n_epochs: int = 4
+    """Passes over a rollout per update."""
+    learning_rate: float = 2.5e-4
+    """Adam's learning rate (constant)."""
+    gamma: float = 0.999
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE's lambda."""
+    ent_coef: float = 0.01
+    """Entropy bonus coefficient."""
+    clip_range: float = 0.2
+    """PPO's clipping range of the probability ratio."""
+
+
+FIXED_CONFIG = MaskablePPOConfig()
+"""What every MaskablePPO run trains with (``precondrl config ENV --agent maskable_ppo`` lists it)."""
 
 
 class MaskablePPOAgent:
@@ -36,8 +67,8 @@ class MaskablePPOAgent:
 
     checkpoint = "checkpoint.zip"
 
-    def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], seed: int = 0, hidden: int = 128,
-                 n_envs: int = 16, total_steps: int = 500_000) -> None:
+    def __init__(self, make_env: Callable[[], gym.Env[Any, Any]], seed: int = 0, hidden: int = FIXED_CONFIG.hidden,
+                 n_envs: int = FIXED_CONFIG.n_envs, total_steps: int = 500_000) -> None:
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -53,9 +84,11 @@ class MaskablePPOAgent:
     def _new_model(self, tb: str | None) -> Any:
         from sb3_contrib import MaskablePPO
 
+        c = FIXED_CONFIG
         return MaskablePPO(
-            "MlpPolicy", self.venv, n_steps=128, batch_size=512, n_epochs=4, learning_rate=2.5e-4, gamma=0.999,
-            gae_lambda=0.95, ent_coef=0.01, clip_range=0.2, seed=self.seed, tensorboard_log=tb, verbose=0,
+            "MlpPolicy", self.venv, n_steps=c.n_steps, batch_size=c.batch_size, n_epochs=c.n_epochs,
+            learning_rate=c.learning_rate, gamma=c.gamma, gae_lambda=c.gae_lambda, ent_coef=c.ent_coef,
+            clip_range=c.clip_range, seed=self.seed, tensorboard_log=tb, verbose=0,
             policy_kwargs={"net_arch": [self.hidden, self.hidden]},
         )
 

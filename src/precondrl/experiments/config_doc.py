@@ -1,9 +1,14 @@
-"""``precondrl config ENV [--agent A] [--json]``: every field of an agent's config, its type, default and doc.
+"""``precondrl config ENV [--agent A] [--apparatus NAME] [--json]``: an agent config's fields, types, defaults and docs.
 
-The docs are the configs' own attribute docstrings (the string literal under each field, as PEP 257
-and Sphinx autodoc read them), extracted from the dataclass source with :mod:`ast`: there is no
-second table to keep in step. The same fields are what ``precondrl train ENV --set KEY=VALUE``
-overrides.
+The agents are the registry's (:data:`~precondrl.experiments.registry.AGENTS`, each module's
+``SPEC``, :class:`~precondrl.agents.base.AgentSpec`): its config dataclass is what
+``precondrl train ENV --set KEY=VALUE`` overrides and ``config.json`` records. The docs are the
+configs' own attribute docstrings (the string literal under each field, as PEP 257 and Sphinx
+autodoc read them), extracted from the dataclass source with :mod:`ast`: there is no second
+table to keep in step. An agent whose module also defines ``FIXED_CONFIG`` (MaskablePPO's
+hyper-parameters) has those listed too. The ENV's named apparatus
+(:mod:`~precondrl.experiments.apparatus`) are listed; ``--apparatus NAME`` shows its values
+beside the defaults.
 
 Example:
     >>> from precondrl.experiments.config_doc import describe
@@ -28,24 +33,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from precondrl.core.errors import PrecondError
-from precondrl.experiments.registry import DOMAINS, get_domain
+from precondrl.experiments.apparatus import Apparatus, apparatus_of, get_apparatus
+from precondrl.experiments.registry import AGENTS, DOMAINS, UnknownAgentError, agent_spec, get_domain
 
-__all__ = ["AGENTS", "TRAIN_FLAGS", "UnknownAgentError", "add_config_parser", "attribute_docs", "config_class", "describe",
-           "field_docs", "format_text", "run_config"]
-
-AGENTS: dict[str, tuple[str, str]] = {
-    "ppo_rnd": ("precondrl.agents.ppo_rnd", "PPORNDConfig"),
-    "sac_her": ("precondrl.agents.sac_her", "SACHERConfig"),
-    "gnn_her": ("precondrl.agents.gnn", "GNNHERConfig"),
-}
-"""Agent name (``Domain.agent``) -> (module, config dataclass); imported only when asked for."""
-
-TRAIN_FLAGS: dict[str, dict[str, str]] = {
-    "ppo_rnd": {"total_steps": "--steps", "seed": "--seed"},
-    "sac_her": {"total_steps": "--steps", "seed": "--seed"},
-    "gnn_her": {"placement": "--placement", "steps": "--steps", "seed": "--seed"},
-}
-"""Fields ``precondrl train`` fills from its own flags (``--set`` must not name them)."""
+__all__ = ["AGENTS", "UnknownAgentError", "add_config_parser", "attribute_docs", "config_class", "describe", "field_docs",
+           "fixed_config", "format_text", "run_config", "train_flags"]
 
 SET_SYNTAX = (
     "VALUE is read as JSON (1000, 3e-4, true, false, null, [256, 256], {{\"k\": 1}}, \"text\"); a VALUE that is not "
@@ -53,27 +45,39 @@ SET_SYNTAX = (
 )
 
 
-class UnknownAgentError(PrecondError, ValueError):
-    """An agent name with no config (the message lists the ones there are)."""
-
-
 def config_class(agent: str) -> type[Any]:
-    """The config dataclass of an agent.
+    """The config dataclass of an agent (its ``SPEC``'s ``config_class``).
 
     Args:
-        agent: one of :data:`AGENTS` (``ppo_rnd``, ``sac_her``, ``gnn_her``).
+        agent: one of :data:`~precondrl.experiments.registry.AGENTS`.
 
     Returns:
         The dataclass (its module is imported here).
 
     Raises:
-        UnknownAgentError: ``agent`` is not in :data:`AGENTS`.
+        UnknownAgentError: ``agent`` is not in :data:`~precondrl.experiments.registry.AGENTS`.
     """
-    if agent not in AGENTS:
-        raise UnknownAgentError(f"unknown agent {agent!r}; available: {', '.join(AGENTS)}")
-    module, name = AGENTS[agent]
-    cls: type[Any] = getattr(importlib.import_module(module), name)
+    cls: type[Any] = agent_spec(agent).config_class
     return cls
+
+
+def train_flags(agent: str) -> dict[str, str]:
+    """The config fields ``precondrl train`` fills from its own flags (``--set`` must not name them), mapped to the flag.
+
+    Raises:
+        UnknownAgentError: ``agent`` is not in :data:`~precondrl.experiments.registry.AGENTS`.
+    """
+    return dict(agent_spec(agent).train_fields)
+
+
+def fixed_config(agent: str) -> Any | None:
+    """The hyper-parameters an agent trains with whatever its config says (its module's ``FIXED_CONFIG``), or None.
+
+    Raises:
+        UnknownAgentError: ``agent`` is not in :data:`~precondrl.experiments.registry.AGENTS`.
+    """
+    agent_spec(agent)
+    return getattr(importlib.import_module(AGENTS[agent]), "FIXED_CONFIG", None)
 
 
 def attribute_docs(cls: type[Any]) -> dict[str, str]:
@@ -144,29 +148,49 @@ def field_docs(cls: type[Any], train_flags: dict[str, str] | None = None) -> lis
     return out
 
 
-def describe(env: str, agent: str | None = None) -> dict[str, Any]:
-    """What ``precondrl config ENV [--agent A] --json`` prints.
+def _apparatus_doc(app: Apparatus) -> dict[str, Any]:
+    """An apparatus as JSON: name, description, agent, its ``--set`` keys and ``--env-set`` options."""
+    return {"name": app.name, "description": app.description, "agent": app.agent,
+            "agent_overrides": app.overrides(), "env_options": app.options()}
+
+
+def describe(env: str, agent: str | None = None, apparatus: str | None = None) -> dict[str, Any]:
+    """What ``precondrl config ENV [--agent A] [--apparatus NAME] --json`` prints.
 
     Args:
         env: a registered ENV id (:data:`~precondrl.experiments.registry.DOMAINS`).
-        agent: an agent of :data:`AGENTS` (default: the domain's, ``Domain.agent``).
+        agent: an agent of :data:`~precondrl.experiments.registry.AGENTS` (default: the apparatus's, or the
+            domain's, ``Domain.agent``).
+        apparatus: one of the ENV's named apparatus: its values are given beside the defaults.
 
     Returns:
-        ``env``, ``agent``, ``domain_agent``, ``config_class``, ``set_syntax``, ``resume_keys`` and ``fields``
-        (see :func:`field_docs`).
+        ``env``, ``agent``, ``domain_agent``, ``config_class``, ``set_syntax``, ``resume_keys``, ``fields``
+        (see :func:`field_docs`; with ``apparatus``, each field the apparatus sets has its ``apparatus_value``),
+        ``apparatus`` (the ENV's, see :mod:`~precondrl.experiments.apparatus`), ``applied_apparatus`` (the
+        chosen one, or None) and ``fixed`` (the agent's ``FIXED_CONFIG`` fields, or None).
 
     Raises:
         UnknownEnvError: ``env`` is not registered (the message lists the ids that are).
         UnknownAgentError: ``agent`` has no config (the message lists the agents).
+        UnknownApparatusError: ``apparatus`` is not one of the ENV's, or configures another agent.
     """
+    from precondrl.experiments.apparatus import UnknownApparatusError
     from precondrl.experiments.runs import RESUME_KEYS
 
     dom = get_domain(env)
-    chosen = dom.agent if agent is None else agent
+    app = None if apparatus is None else get_apparatus(env, apparatus)
+    chosen = agent or (app.agent if app is not None else dom.agent)
+    if app is not None and app.agent != chosen:
+        raise UnknownApparatusError(f"apparatus {app.name!r} configures {app.agent}, not {chosen}")
     cls = config_class(chosen)
-    fields = field_docs(cls, TRAIN_FLAGS.get(chosen))
+    fields = field_docs(cls, train_flags(chosen))
+    if app is not None:
+        for f in fields:
+            if f["name"] in app.agent_overrides:
+                f["apparatus_value"] = app.overrides()[f["name"]]
     option = next((f for f in fields if f["choices"] and not f["train_flag"]), None)
     example = f" ({option['name']}={option['choices'][-1]})" if option else ""
+    fixed = fixed_config(chosen)
     return {
         "env": env,
         "agent": chosen,
@@ -176,6 +200,10 @@ def describe(env: str, agent: str | None = None) -> dict[str, Any]:
                       + SET_SYNTAX.format(example=example),
         "resume_keys": sorted(RESUME_KEYS),
         "fields": fields,
+        "apparatus": [_apparatus_doc(a) for a in apparatus_of(env)],
+        "applied_apparatus": None if app is None else _apparatus_doc(app),
+        "fixed": None if fixed is None else {"config_class": f"{type(fixed).__module__}.{type(fixed).__qualname__}",
+                                             "fields": field_docs(type(fixed))},
     }
 
 
@@ -188,6 +216,44 @@ def _plain(doc: str) -> str:
     return " ".join(doc.replace("``", "").split())
 
 
+def _wrap(text: str, width: int, indent: str = "") -> list[str]:
+    return textwrap.wrap(text, width, initial_indent=indent, subsequent_indent=indent or "  ", break_on_hyphens=False)
+
+
+def _field_lines(fields: list[dict[str, Any]], width: int) -> list[str]:
+    """One entry per field: ``name: type = default`` (with its train flag or apparatus value) and its doc."""
+    lines: list[str] = []
+    for f in fields:
+        flag = f"  [train {f['train_flag']}]" if f.get("train_flag") else ""
+        if "apparatus_value" in f:
+            flag += f"  [apparatus: {json.dumps(f['apparatus_value'])}]"
+        lines += ["", f"{f['name']}: {f['type']} = {json.dumps(f['default'])}{flag}"]
+        lines += _wrap(_plain(f["doc"]) or "(undocumented)", width, "    ")
+    return lines
+
+
+def _cli_value(value: Any) -> str:
+    """A value as ``--set KEY=VALUE`` takes it (a string bare, anything else as compact JSON)."""
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+
+def _apparatus_lines(desc: dict[str, Any], width: int) -> list[str]:
+    """The ENV's named apparatus (one line each), or the chosen one's keys."""
+    applied = desc.get("applied_apparatus")
+    if applied is not None:
+        keys = " ".join(f"{k}={_cli_value(v)}" for k, v in applied["agent_overrides"].items())
+        opts = " ".join(f"{k}={_cli_value(v)}" for k, v in applied["env_options"].items())
+        text = f"Apparatus {applied['name']} ({applied['description']}): --set {keys}" + (f"; --env-set {opts}" if opts else "")
+        return _wrap(text + ". --set and --env-set keys given to train override its.", width)
+    if not desc.get("apparatus"):
+        return []
+    lines = ["", *_wrap(f"Named apparatus (precondrl train {desc['env']} --apparatus NAME; "
+                        f"precondrl config {desc['env']} --apparatus NAME shows its values):", width)]
+    for app in desc["apparatus"]:
+        lines += _wrap(f"{app['name']}: {app['description']}", width, "  ")
+    return lines
+
+
 def format_text(desc: dict[str, Any], width: int = 110) -> str:
     """The human-readable form of :func:`describe`'s result: a header, the ``--set`` syntax, one entry per field."""
     mine = "the domain's agent" if desc["agent"] == desc["domain_agent"] else f"the domain's agent is {desc['domain_agent']}"
@@ -198,12 +264,14 @@ def format_text(desc: dict[str, Any], width: int = 110) -> str:
         notes.append(f"Set by train's own flags, not --set (their defaults, not these, apply there): {', '.join(flagged)}.")
     notes.append(f"A resumed run (train --resume) takes only --set {', '.join(desc['resume_keys'])}.")
     for note in notes:
-        lines += textwrap.wrap(note, width, subsequent_indent="  ", break_on_hyphens=False)
-    for f in desc["fields"]:
-        flag = f"  [train {f['train_flag']}]" if f["train_flag"] else ""
-        lines += ["", f"{f['name']}: {f['type']} = {json.dumps(f['default'])}{flag}"]
-        doc = _plain(f["doc"]) or "(undocumented)"
-        lines += textwrap.wrap(doc, width, initial_indent="    ", subsequent_indent="    ", break_on_hyphens=False)
+        lines += _wrap(note, width)
+    lines += _apparatus_lines(desc, width)
+    lines += _field_lines(desc["fields"], width)
+    fixed = desc.get("fixed")
+    if fixed:
+        lines += ["", *_wrap(f"Fixed hyper-parameters ({fixed['config_class']}): {desc['agent']} trains with these "
+                             "whatever its config above says (--set does not reach them).", width)]
+        lines += _field_lines(fixed["fields"], width)
     return "\n".join(lines)
 
 
@@ -217,18 +285,21 @@ def add_config_parser(subparsers: Any) -> argparse.ArgumentParser:
         The ``config`` parser.
     """
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "config", help="list the agent config's fields with their types, defaults and docs (what train --set takes)")
+        "config", help="list the agent config's fields with their types, defaults and docs (what train --set takes) and "
+                       "the ENV's named apparatus (train --apparatus)")
     p.add_argument("env", help=f"one of {', '.join(DOMAINS)}")
     p.add_argument("--agent", default=None, metavar="AGENT",
                    help=f"one of {', '.join(AGENTS)} (default: the domain's agent)")
+    p.add_argument("--apparatus", default=None, metavar="NAME",
+                   help="one of the ENV's named apparatus (listed without it): its values beside the defaults")
     p.add_argument("--json", action="store_true", help="print the fields as JSON")
     return p
 
 
 def run_config(args: argparse.Namespace) -> int:
-    """Run ``precondrl config``: print the fields; 0, or 2 after a message on stderr for a bad ENV or agent."""
+    """Run ``precondrl config``: print the fields; 0, or 2 after a message on stderr for a bad ENV, agent or apparatus."""
     try:
-        desc = describe(args.env, args.agent)
+        desc = describe(args.env, args.agent, getattr(args, "apparatus", None))
     except PrecondError as err:
         print(f"precondrl: error: {err}", file=sys.stderr)
         return 2
@@ -237,7 +308,7 @@ def run_config(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m precondrl.experiments.config_doc ENV [--agent A] [--json]`` (the same as ``precondrl config``)."""
+    """``python -m precondrl.experiments.config_doc ENV [--agent A] [--apparatus NAME] [--json]`` (= ``precondrl config``)."""
     ap = argparse.ArgumentParser(prog="precondrl")
     add_config_parser(ap.add_subparsers(dest="cmd", required=True))
     return run_config(ap.parse_args(["config", *(sys.argv[1:] if argv is None else argv)]))

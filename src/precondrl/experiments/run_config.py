@@ -40,6 +40,8 @@ class RunConfig:
         agent: the agent's name (``ppo_rnd``, ``maskable_ppo``, ``sac_her``, ``gnn_her``).
         agent_config: the agent's config dataclass as a dict (read-only by convention; :meth:`with_agent_config`).
         env_config: the domain's options (``--env-set``), or None.
+        apparatus: the named apparatus it trained with (``--apparatus``,
+            :mod:`~precondrl.experiments.apparatus`), or None.
     """
 
     env_id: str
@@ -51,6 +53,7 @@ class RunConfig:
     agent: str
     agent_config: Mapping[str, Any] = field(default_factory=dict)
     env_config: Mapping[str, Any] | None = None
+    apparatus: str | None = None
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RunConfig:
@@ -66,8 +69,11 @@ class RunConfig:
             if not isinstance(d[key], tp) or (tp is int and isinstance(d[key], bool)):
                 raise RunConfigError(f"config.json's {key!r} must be {getattr(tp, '__name__', tp)}, got {d[key]!r}")
         env = d.get("env_config")
+        apparatus = d.get("apparatus")
+        if apparatus is not None and not isinstance(apparatus, str):
+            raise RunConfigError(f"config.json's 'apparatus' must be str, got {apparatus!r}")
         return cls(d["env_id"], d["placement"], d["steps"], d["seed"], d["max_steps"], d["t_max"], d["agent"],
-                   dict(d["agent_config"]), None if env is None else dict(env))
+                   dict(d["agent_config"]), None if env is None else dict(env), apparatus)
 
     @classmethod
     def from_json(cls, run: str | Path) -> RunConfig:
@@ -83,12 +89,14 @@ class RunConfig:
         return cls.from_dict(json.loads(path.read_text()))
 
     def to_dict(self) -> dict[str, Any]:
-        """``config.json``'s dict (its keys in their order; ``env_config`` only when there is one)."""
+        """``config.json``'s dict (its keys in their order; ``env_config`` and ``apparatus`` only when there is one)."""
         out: dict[str, Any] = {"env_id": self.env_id, "placement": self.placement, "steps": self.steps, "seed": self.seed,
                                "max_steps": self.max_steps, "t_max": self.t_max, "agent": self.agent,
                                "agent_config": dict(self.agent_config)}
         if self.env_config:
             out["env_config"] = dict(self.env_config)
+        if self.apparatus is not None:
+            out["apparatus"] = self.apparatus
         return out
 
     def with_agent_config(self, **changes: Any) -> RunConfig:

@@ -26,6 +26,7 @@ from precondrl.agents.base import Agent
 from precondrl.agents.runio import atomic_write, checkpoint_error, recover_checkpoint, truncate_metrics
 from precondrl.core.errors import CheckpointError, PrecondError
 from precondrl.core.trace import EVENT_KINDS, JsonlTracer
+from precondrl.experiments.apparatus import UnknownApparatusError, get_apparatus
 from precondrl.experiments.domain_hooks import SL_PLACEMENTS, SV_PLACEMENTS
 from precondrl.experiments.registry import (
     EVAL_ROWS,
@@ -145,7 +146,8 @@ def read_config(run: str | Path) -> dict[str, Any]:
 
 
 def _resumed_config(run: Path, env_id: str, placement: str, steps: int, seed: int, max_steps: int | None,
-                    overrides: dict[str, Any], env_config: dict[str, Any] | None) -> RunConfig:
+                    overrides: dict[str, Any], env_config: dict[str, Any] | None,
+                    apparatus: str | None = None) -> RunConfig:
     """The stored config of ``run``, checked against what the resume asks for.
 
     A resume continues the run as it was started. Only :data:`RESUME_KEYS` may change, because
@@ -153,7 +155,7 @@ def _resumed_config(run: Path, env_id: str, placement: str, steps: int, seed: in
     """
     config = read_config(run)
     asked = {"env_id": env_id, "placement": placement, "steps": steps, "seed": seed, "max_steps": max_steps,
-             "env_config": env_config or None}
+             "env_config": env_config or None, "apparatus": apparatus}
     differ = {k: v for k, v in asked.items() if v is not None and v != config.get(k)}
     if differ:
         stored = ", ".join(f"{k}={config.get(k)!r}" for k in differ)
@@ -204,16 +206,19 @@ def _resume_or_restart(run: Path, config: RunConfig) -> bool:
 def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | None = None, *,
           resume: bool = False, progress: bool = True, max_steps: int | None = None,
           agent_overrides: dict[str, Any] | None = None, env_config: dict[str, Any] | None = None,
-          agent: str | None = None) -> Path:
+          agent: str | None = None, apparatus: str | None = None) -> Path:
     """Train one (ENV, placement, seed) cell into a run directory and return it.
 
     ``env_config``: domain options (e.g. Fetch thresholds), validated here and kept in ``config.json``.
     ``agent``: one of the domain's agents (default: its own); a peer agent (``maskable_ppo``) is its own row.
+    ``apparatus``: a named apparatus of the ENV (:mod:`~precondrl.experiments.apparatus`): its agent
+    overrides and domain options, under ``agent_overrides`` and ``env_config``; its name is kept in ``config.json``.
 
     Raises:
         UnknownEnvError: unknown ENV id.
         ReferenceRowError, UnknownPlacementError, UnknownAgentError: a reference row, an unknown placement
             or agent (before anything is written).
+        UnknownApparatusError: ``apparatus`` is not one of the ENV's (before anything is written).
         CheckpointError: ``resume`` without a run in ``out``, or with a checkpoint that cannot be read
             (a run stopped before its first checkpoint has none: ``resume`` then starts it over, warning).
         PrecondError: the directory already holds a run and ``resume`` is False; or a resume asks for
@@ -222,11 +227,17 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
     """
     dom = get_domain(env_id)
     placement, spec = resolve_cell(dom, placement, agent)
+    app = None if apparatus is None else get_apparatus(env_id, apparatus)
+    if app is not None and app.agent != spec.name:
+        raise UnknownApparatusError(f"apparatus {app.name!r} configures {app.agent}, not {spec.name}")
     run = Path(out) if out is not None else Path("runs") / env_id / f"{placement}-s{seed}"
     cfg_path = run / "config.json"
     if resume:
-        config = _resumed_config(run, env_id, placement, steps, seed, max_steps, agent_overrides or {}, env_config)
+        config = _resumed_config(run, env_id, placement, steps, seed, max_steps, agent_overrides or {}, env_config,
+                                 apparatus)
     else:
+        if app is not None:
+            agent_overrides, env_config = app.overrides(agent_overrides), app.options(env_config) or None
         if cfg_path.exists():
             raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
         agent_cfg = spec.config(steps, seed, agent_overrides or {})
@@ -235,7 +246,7 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
         except (TypeError, ValueError) as e:
             raise PrecondError(f"bad --env-set option: {e}") from e
         config = RunConfig(env_id, placement, steps, seed, max_steps or dom.t_max, dom.t_max, spec.name, agent_cfg,
-                           dict(env_config) if env_config else None)
+                           dict(env_config) if env_config else None, apparatus)
         run.mkdir(parents=True, exist_ok=True)
         _write_json(cfg_path, config.to_dict())
     meta_path = run / "meta.json"
