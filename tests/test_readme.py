@@ -42,3 +42,26 @@ def test_the_declare_a_bn_example_runs(tmp_path, monkeypatch):
         obs, *_ = se.step(1)
     assert obs.tolist() == [2.0, 1.0]
     assert "'at_key & ~holding' is true" in str(bn.explain(2, np.array([2.0, 0.0], dtype=np.float32)))
+
+
+def test_the_fetch_section_names_an_apparatus_that_exists():
+    """The Compound actions (Fetch) commands parse, and the apparatus they name is registered (not a list of flags)."""
+    import shlex
+
+    from precondrl.cli import build_parser
+    from precondrl.experiments.apparatus import get_apparatus
+
+    block = README.read_text().split("## Compound actions (Fetch)", 1)[1].split("\n## ", 1)[0]
+    code = re.search(r"```bash\n(.*?)```", block, re.S).group(1)
+    named = []
+    for line in code.splitlines():
+        words = shlex.split(line, comments=True)
+        if words[:1] == ["precondrl"]:
+            a = build_parser().parse_args(words[1:])
+            assert not getattr(a, "set", None), line  # the apparatus by name, not its flags
+            if getattr(a, "apparatus", None):
+                named.append(get_apparatus(a.env, a.apparatus).name)
+        elif words[:2] == ["bash", "benchmarks/fetch_variant.sh"]:
+            named.append(get_apparatus("fetch-pick-place", words[2]).name)
+    assert "deep-utd2-ln-ebp-rank" in named
+    assert "--placement se --apparatus deep-utd2-ln-ebp-rank" in code
