@@ -157,6 +157,7 @@ def _column_ok(text: str, err: RuleSyntaxError) -> bool:
     return m is not None and 0 <= int(m.group(1)) <= len(text)
 
 
+@pytest.mark.expensive
 def test_fuzzed_rule_strings_parse_or_raise_rule_syntax_error_with_the_column() -> None:
     seen = {"n": 0, "parsed": 0}
     t0 = time.process_time()
@@ -420,6 +421,7 @@ def _use(bn: PreconditionBN) -> None:
         pass
 
 
+@pytest.mark.expensive
 def test_fuzzed_bn_specs_construct_or_raise_bn_validation_errors() -> None:
     seen = {"n": 0, "built": 0, "unbroken": 0}
     t0 = time.process_time()
@@ -563,6 +565,7 @@ def _domain_bns() -> list[PreconditionBN]:
     return [key_door_bn(), om_bn(), om_bn(drop_rule="local", drop_autofire="legal"), fetch_bn()]
 
 
+@pytest.mark.expensive
 def test_fuzzed_observations_evaluate_or_raise_observation_errors() -> None:
     bns = _domain_bns()
     seen = {"n": 0, "ok": 0}

@@ -70,6 +70,7 @@ def _scripted(obs, ev):
 WIDE_ZONE = FetchThresholds(tau_reach=0.04, tau_below=0.03, tau_above=0.02)  # the grasp zone x2 (SV pilot)
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("thresholds", [FetchThresholds(), WIDE_ZONE], ids=["default", "wide-zone"])
 def test_scripted_controller_with_se_gripper_picks_and_places(thresholds):
     tracer = MemoryTracer()
@@ -88,6 +89,7 @@ def test_scripted_controller_with_se_gripper_picks_and_places(thresholds):
     assert ungrounded == 0 and tracer.counts()["illegal"] == 0 and tracer.counts()["autofired"] >= episodes
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("hover", [0.0, 0.04])
 def test_se_targets_turn_pick_and_place_into_reaching(hover):
     """With g*'s target as the goal, a controller that only moves the gripper to it solves the task."""

@@ -46,6 +46,7 @@ def _rate(placement: str) -> tuple[float, float]:
     return float(np.mean(wins)), float(np.mean(two))
 
 
+@pytest.mark.expensive
 def test_the_proportional_controller_solves_se_targets_and_not_se():
     on_targets, _ = _rate("se_targets")
     on_se, on_se_2cm = _rate("se")

@@ -133,6 +133,7 @@ def test_memo_keys_are_the_local_bytes_or_the_whole_view():
     assert whole > 0  # the whole view was the key somewhere (a key carried with the ball in view)
 
 
+@pytest.mark.expensive
 def test_rules_are_sound_against_the_real_env():
     """rule true => the action has its modelled effect; rule false => a no-op or out of the task order.
 
@@ -187,6 +188,7 @@ def _ball_cell(u):
                 if isinstance(u.grid.get(x, y), Ball) and u.grid.get(x, y).color == "blue")
 
 
+@pytest.mark.expensive
 def test_a_droppable_cell_never_cuts_the_agent_off_the_ball():
     """Wherever ``front_droppable`` holds, a key on the front cell leaves the ball reachable (when it
     was); off a ``ball_route`` (a simple cell) it leaves every other cell reachable too."""
@@ -306,6 +308,7 @@ def _stages(env, n_actions, episodes=60):
     return total / episodes
 
 
+@pytest.mark.expensive
 def test_se_random_policy_completes_more_stages_than_raw_random():
     se = _stages(Enforcer(_raw(), make_bn()), 3)
     raw = _stages(Observer(_raw(), make_bn()), 7)

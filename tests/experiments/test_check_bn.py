@@ -139,6 +139,7 @@ def test_the_obstructed_maze_bn_is_sound_and_alive():
     assert scripted.solved == scripted.episodes  # the scripted solver reaches every stage
 
 
+@pytest.mark.expensive
 def test_the_fetch_grasp_is_sound_within_its_window():
     pytest.importorskip("gymnasium_robotics")
     from precondrl.domains import fetch
@@ -170,6 +171,7 @@ def doorkey_bn(door_subgoal):
                                      effect="front_is_open_door")])
 
 
+@pytest.mark.expensive
 def test_the_doorkey_mistake_is_flagged_dead_on_the_real_env():
     """door_open written as the toggle's precondition: SE never opens the door (0 % success), and check-bn says why."""
     pytest.importorskip("minigrid")

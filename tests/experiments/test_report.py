@@ -229,6 +229,7 @@ def test_statistics_compare_with_the_baseline(report):
     assert rows["SE: GNN + HER"][3] == "- (no baseline row)"
 
 
+@pytest.mark.expensive
 def test_report_is_deterministic_and_its_cli(report, tmp_path, capsys):
     root, page, _ = report
     again, _ = build_report(resolve_results([str(root)]), tmp_path / "again", reps=200, seed=0)

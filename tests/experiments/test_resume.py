@@ -276,6 +276,7 @@ def _toy_sac(tmp_path: Path) -> tuple[Path, Callable[[Path], None]]:
     return tmp_path / "run" / "checkpoint.zip", resume
 
 
+@pytest.mark.expensive
 @pytest.mark.parametrize("agent", ["ppo_rnd", "gnn_her", "sac_her"])
 def test_a_truncated_or_garbage_checkpoint_is_a_checkpoint_error_naming_the_file_and_the_fix(tmp_path, agent):
     ckpt, resume = {"ppo_rnd": _toy_ppo, "gnn_her": _toy_gnn, "sac_her": _toy_sac}[agent](tmp_path)
@@ -295,6 +296,7 @@ def test_a_truncated_or_garbage_checkpoint_is_a_checkpoint_error_naming_the_file
             resume(ckpt.parent)
 
 
+@pytest.mark.expensive
 def test_cli_resume_of_a_garbage_checkpoint_exits_2_and_says_what_to_do(tmp_path, capsys):
     pytest.importorskip("minigrid")
     from precondrl.cli import main
