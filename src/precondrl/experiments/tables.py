@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -109,9 +110,11 @@ def _read_config(run_dir: Path, cache: dict[Path, dict[str, Any] | None]) -> dic
 
 def eval_method(env_id: str, result: dict[str, Any], eval_path: str | Path,
                 configs: dict[Path, dict[str, Any] | None] | None = None) -> str:
-    """The method name of one ``eval_*.json`` (``result``, read from ``eval_path``): :func:`run_method`
-    of its ``placement`` and the ``config.json`` beside it (``configs``: a cache of the configs read,
-    by run folder, shared between calls)."""
+    """The method name of one ``eval_*.json`` (``result``, read from ``eval_path``).
+
+    :func:`run_method` of its ``placement`` and the ``config.json`` beside it (``configs``: a cache of the
+    configs read, by run folder, shared between calls).
+    """
     run_dir = Path(eval_path).parent
     return run_method(env_id, str(result["placement"]), _read_config(run_dir, {} if configs is None else configs))
 
@@ -128,8 +131,10 @@ def _eval_files(root: Path, env_id: str) -> list[Path]:
 
 
 def _evaluations(env_id: str, results_dir: str | Path) -> dict[str, dict[int, dict[str, Any]]]:
-    """``{method: {seed: eval result}}`` of every ``eval_*.json`` of ``env_id`` (a seed evaluated twice: the
-    last file in path order)."""
+    """``{method: {seed: eval result}}`` of every ``eval_*.json`` of ``env_id``.
+
+    A seed evaluated twice keeps the last file in path order.
+    """
     root = Path(results_dir) / env_id
     per: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
     configs: dict[Path, dict[str, Any] | None] = {}
@@ -408,6 +413,82 @@ def _iqm_cell(r: dict[str, Any]) -> str:
     return f"{100 * r['iqm']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
 
 
+@dataclass(frozen=True)
+class _Columns:
+    """The optional columns of a plain-text table: which of them a domain's rows show."""
+
+    fetch: bool  # success at the paper's 0.02 m
+    taxi: bool  # the routing policy
+    extra: bool  # steps to 80 % and the speed-ups
+    route: bool  # the route metrics (ours and the paper's)
+
+
+def _table_head(cols: _Columns) -> tuple[str, int]:
+    """The header line of a plain-text table and the width of our (left) half."""
+    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13}"
+    if cols.fetch:
+        head += f" {'2cm (%)':>7}"
+    head += f" {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
+    if cols.taxi:
+        head += f" {'policy':>8}"
+    if cols.extra:
+        head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
+    if cols.route:
+        head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
+    ours_width = len(head)
+    head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
+    if cols.route:
+        head += f" {'paper Dijk.':>11} {'paper ratio':>11} {'paper SPL':>9}"
+    return head, ours_width
+
+
+def _paper_cols(p: dict[str, Any] | None, route: bool) -> str:
+    """The paper's (right) half of a line: its steps, success and return (and route metrics), ``-`` without a row."""
+    if not p:
+        return f" | {'-':>11} {'-':>13} {'-':>9}" + (f" {'-':>11} {'-':>11} {'-':>9}" if route else "")
+    out = (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
+           f"{_num(p['norm_return'], '.2f'):>9}")
+    if route:
+        dm = p.get("dijkstra_match")
+        out += (f" {_num(None if dm is None else 100 * dm, '.1f'):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
+                f" {_num(p.get('spl'), '.2f'):>9}")
+    return out
+
+
+def _speedup_cols(r: dict[str, Any]) -> str:
+    """A Fetch row's steps to 80 % of the baseline and to the absolute level, with their speed-ups."""
+    to80 = r.get("steps_to_80pct")
+    line = f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
+    lvl, sp = r.get("steps_to_level"), _num(r.get("speedup_level"), ".2f")
+    return line + f" {(_steps(lvl) if lvl else '-'):>8} {('>=' if r.get('speedup_level_bound') else '') + sp:>7}"
+
+
+def _row_line(env_id: str, r: dict[str, Any], cols: _Columns) -> str:
+    """Our (left) half of a row's line."""
+    line = f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} {_pct(r['success_mean'], r['success_std']):>13}"
+    if cols.fetch:
+        two = r.get("success_2cm")
+        line += f" {_num(None if two is None else 100 * two, '.1f'):>7}"
+    line += f" {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}"
+    if cols.taxi:
+        line += f" {r.get('policy') or '-':>8}"
+    if cols.extra:
+        line += _speedup_cols(r)
+    if cols.route:
+        line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
+                 f" {_num(r.get('spl'), '.3f'):>5}")
+    return line
+
+
+def _setting_methods(rows: list[dict[str, Any]], setting: str, paper: dict[str, Any], beside: dict[str, str]) -> list[str]:
+    """The methods under one setting's heading; the paper's rows we have no result of sit in the paper's order."""
+    methods = [r["method"] for r in rows if r.get("setting", setting_of(r["method"])) == setting]
+    if setting == "paper":
+        methods += [m for m in paper if m not in beside.values() and m not in methods]
+        methods.sort(key=_rank)
+    return methods
+
+
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds).
 
@@ -416,76 +497,29 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     success at the paper's 0.02 m (``2cm (%)``, "-" for an evaluation that did not record it), the
     taxi the routing policy and the paper's route metrics.
     """
-    paper = get_domain(env_id).paper
-    extra = any("speedup" in r for r in rows)
-    route = any("spl" in r for r in rows)
-    fetch = "success_2cm" in get_domain(env_id).table_columns
-    taxi = "policy" in get_domain(env_id).table_columns
-    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13}"
-    if fetch:
-        head += f" {'2cm (%)':>7}"
-    head += f" {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
-    if taxi:
-        head += f" {'policy':>8}"
-    if extra:
-        head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
-    if route:
-        head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
-    ours_width = len(head)
-    head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
-    if route:
-        head += f" {'paper Dijk.':>11} {'paper ratio':>11} {'paper SPL':>9}"
+    dom = get_domain(env_id)
+    paper = dom.paper
+    cols = _Columns(fetch="success_2cm" in dom.table_columns, taxi="policy" in dom.table_columns,
+                    extra=any("speedup" in r for r in rows), route=any("spl" in r for r in rows))
+    head, ours_width = _table_head(cols)
     lines = [f"{env_id}: ours (left) vs the paper (right)", head, "-" * len(head)]
-
-    def paper_cols(m: str) -> str:
-        p = paper.get(m)
-        if not p:
-            return f" | {'-':>11} {'-':>13} {'-':>9}" + (f" {'-':>11} {'-':>11} {'-':>9}" if route else "")
-        out = (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
-               f"{_num(p['norm_return'], '.2f'):>9}")
-        if route:
-            dm = p.get("dijkstra_match")
-            out += (f" {_num(None if dm is None else 100 * dm, '.1f'):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
-                    f" {_num(p.get('spl'), '.2f'):>9}")
-        return out
-
-    def row_line(r: dict[str, Any]) -> str:
-        line = f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} {_pct(r['success_mean'], r['success_std']):>13}"
-        if fetch:
-            two = r.get("success_2cm")
-            line += f" {_num(None if two is None else 100 * two, '.1f'):>7}"
-        line += f" {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}"
-        if taxi:
-            line += f" {r.get('policy') or '-':>8}"
-        if extra:
-            to80 = r.get("steps_to_80pct")
-            line += f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
-            lvl, sp = r.get("steps_to_level"), _num(r.get("speedup_level"), ".2f")
-            line += f" {(_steps(lvl) if lvl else '-'):>8} {('>=' if r.get('speedup_level_bound') else '') + sp:>7}"
-        if route:
-            line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
-                     f" {_num(r.get('spl'), '.3f'):>5}")
-        return line + paper_cols(beside.get(r["method"], ""))
-
     beside = paper_beside(env_id, [r["method"] for r in rows])
     by_method = {r["method"]: r for r in rows}
     for setting in SETTINGS:
-        methods = [r["method"] for r in rows if r.get("setting", setting_of(r["method"])) == setting]
-        if setting == "paper":  # the paper's rows we have no result of sit in the paper's order
-            methods += [m for m in paper if m not in beside.values() and m not in methods]
-            methods.sort(key=_rank)
+        methods = _setting_methods(rows, setting, paper, beside)
         if not methods:
             continue
         lines.append(f"-- {SETTING_HEADINGS[setting]} --")
         for m in methods:
             if m in by_method:
-                lines.append(row_line(by_method[m]))
+                lines.append(_row_line(env_id, by_method[m], cols) + _paper_cols(paper.get(beside.get(m, "")), cols.route))
             else:
-                lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}".ljust(ours_width) + paper_cols(m))
+                lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}".ljust(ours_width)
+                             + _paper_cols(paper.get(m), cols.route))
     if rows:
         lines.append("IQM [95% CI]: interquartile mean of the seeds' success with a stratified bootstrap interval over "
                      "seeds (rliable); with under 4 seeds the IQM trims nothing and equals the mean.")
-    if fetch and rows:
+    if cols.fetch and rows:
         lines.append("Success (%): the env's is_success (cube within 0.05 m of the goal at the last step); 2cm (%): "
                      "within 0.02 m, the paper's threshold ('-': the evaluation did not record the final distance).")
     return "\n".join(lines)
