@@ -22,6 +22,6 @@ def zone7_net():
 @pytest.fixture(scope="session")
 def zone7_graph(zone7_net):
     """``zone7_net`` compiled to the GNN's tensors."""
-    from precondrl.agents.gnn import GraphTensors
+    from precondrl.agents.graph_tensors import GraphTensors
 
     return GraphTensors(zone7_net)
