@@ -91,7 +91,7 @@ def test_literal_options_are_validated_with_the_options_named(agent):
 
 
 def test_vin_backup_literal_matches_goalvin():
-    from precondrl.agents.gnn import VIN_BACKUPS, VinBackup
+    from precondrl.agents.goal_vin import VIN_BACKUPS, VinBackup
 
     assert typing.get_args(VinBackup) == VIN_BACKUPS
 
