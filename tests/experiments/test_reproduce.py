@@ -22,6 +22,7 @@ import pytest
 from precondrl.cli import _overrides, build_parser, main
 from precondrl.core.errors import PrecondError
 from precondrl.experiments import reproduce as rp
+from precondrl.experiments.apparatus import get_apparatus
 from precondrl.experiments.registry import DOMAINS
 from precondrl.experiments.reproduce import Cell, SuiteError
 
@@ -180,7 +181,8 @@ def _parsed(argv: list[str]) -> dict[str, Any]:
     a = build_parser().parse_args(argv)
     if a.cmd == "train":
         return {"cmd": "train", "env": a.env, "placement": a.placement, "seed": a.seed, "steps": a.steps,
-                "run": Path(a.out).name, "resume": a.resume, "no_progress": a.no_progress, "set": _overrides(a.set),
+                "run": Path(a.out).name, "resume": a.resume, "no_progress": a.no_progress,
+                "set": {**(get_apparatus(a.env, a.apparatus).overrides() if a.apparatus else {}), **_overrides(a.set)},
                 "env_set": _overrides(a.env_set)}
     return {"cmd": "eval", "run": Path(a.run_dir).name, "episodes": a.episodes, "placement": a.placement}
 
