@@ -223,6 +223,7 @@ def _trees() -> st.SearchStrategy[Rule]:
                      st.tuples(small, st.integers(0, 300)).map(chain))
 
 
+@pytest.mark.expensive
 def test_fuzzed_rule_trees_are_validated_or_raise_rule_syntax_error() -> None:
     seen = {"n": 0, "ok": 0}
     t0 = time.process_time()

@@ -459,6 +459,7 @@ def test_greedy_walker_sanity(net):
     assert len(capped.route) <= 2
 
 
+@pytest.mark.expensive
 def test_greedy_reference_on_uniform_pairs(net):
     """Issue reference on 2000 uniform pairs: success 100 %, path ratio 1.22 (median 1.07), SPL 0.88, exact 19 %."""
     m = greedy_reference(net, 2000, seed=0)

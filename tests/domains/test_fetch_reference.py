@@ -67,6 +67,7 @@ def test_the_controller_is_the_issues_formula_and_names_a_bad_input():
         ProportionalController(gain=-1)
 
 
+@pytest.mark.expensive
 def test_the_reference_row_is_written_as_an_evaluation_and_read_by_the_table(tmp_path):
     a = evaluate_p_controller(episodes=4, seed=0)
     b = evaluate_p_controller(episodes=4, seed=1)

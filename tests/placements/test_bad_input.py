@@ -107,6 +107,7 @@ ACTIONS = st.one_of(
 )
 
 
+@pytest.mark.expensive
 def test_fuzzed_discrete_actions_step_or_raise_invalid_action_error() -> None:
     seen = {"n": 0, "valid": 0}
     t0 = time.process_time()
