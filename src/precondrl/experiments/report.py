@@ -36,10 +36,10 @@ from precondrl.experiments.registry import DOMAINS
 from precondrl.experiments.report_data import report_cells, shown_path
 from precondrl.experiments.report_figures import bn_blocks, curve_blocks, stats_blocks
 from precondrl.experiments.report_render import Block, Heading, Image, Para, render_html, render_markdown, slug
-from precondrl.experiments.report_sections import provenance_blocks, table_blocks, trace_blocks
+from precondrl.experiments.report_sections import TRACE_KINDS, provenance_blocks, table_blocks, trace_blocks
 from precondrl.experiments.tables import collect_rows
 
-__all__ = ["CANONICAL_RESULTS", "ReportError", "build_report", "resolve_results"]
+__all__ = ["CANONICAL_RESULTS", "TRACE_KINDS", "ReportError", "build_report", "resolve_results"]
 
 #: the result folders the current numbers come from: every domain's cells are ``benchmarks/results/<env_id>/
 #: <method>-s<seed>/``, the cells ``precondrl table ENV`` reads by default (benchmarks/README.md)

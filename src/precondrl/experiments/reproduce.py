@@ -76,7 +76,11 @@ from precondrl.experiments.suite_outputs import Summary, write_manifest, write_r
 from precondrl.experiments.suite_outputs import _banner_report as _banner_report
 from precondrl.experiments.suites import (
     AGENTS,
+    CELL_KEYS,
+    DEFAULT_KEYS,
     RATES,
+    RESERVED_SET,
+    SUITE_KEYS,
     SUITES,
     TRAINED,
     VERIFIERS,
@@ -89,11 +93,12 @@ from precondrl.experiments.suites import (
     suite_path,
 )
 
-__all__ = ["AGENTS", "LOG_NAME", "RATES", "SUITES", "TRAINED", "TRAIN_SHARE", "VERIFIERS", "Cell", "CellFailed",
-           "CellJob", "CellOutcome", "Display", "PlainDisplay", "RichDisplay", "Snapshot", "Suite", "SuiteError",
-           "Summary", "Tracker", "cell_progress", "cell_state", "copy_results", "eval_commands", "load_suite",
-           "make_display", "parse_suite", "plan", "reproduce", "run_cell", "select_cells", "stop_cells",
-           "suite_path", "train_command", "trained_steps", "write_report", "write_tables"]
+__all__ = ["AGENTS", "CELL_KEYS", "DEFAULT_KEYS", "LOG_NAME", "RATES", "RESERVED_SET", "SUITES", "SUITE_KEYS",
+           "TRAINED", "TRAIN_SHARE", "VERIFIERS", "Cell", "CellFailed", "CellJob", "CellOutcome", "Display",
+           "PlainDisplay", "RichDisplay", "Snapshot", "Suite", "SuiteError", "Summary", "Tracker", "cell_progress",
+           "cell_state", "copy_results", "eval_commands", "load_suite", "make_display", "parse_suite", "plan",
+           "reproduce", "run_cell", "select_cells", "stop_cells", "suite_path", "train_command", "trained_steps",
+           "write_report", "write_tables"]
 
 LOG_NAME = "reproduce.log"  # each cell's subprocess output, in its run directory
 
