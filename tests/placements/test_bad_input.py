@@ -193,6 +193,7 @@ def test_bad_compound_actions_raise_invalid_action_error_naming_the_value(
             env.reset()
 
 
+@pytest.mark.expensive
 @OVERFLOW
 def test_fuzzed_compound_actions_step_or_raise_invalid_action_error(
         fetch_envs: dict[str, gym.Env[Any, Any]]) -> None:
