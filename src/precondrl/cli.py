@@ -228,7 +228,8 @@ def _cmd_eval(a: argparse.Namespace) -> None:
 
 
 def _cmd_table(a: argparse.Namespace) -> None:
-    from precondrl.experiments.tables import collect_rows, format_table
+    from precondrl.experiments.table_text import format_table
+    from precondrl.experiments.tables import collect_rows
 
     rows = collect_rows(a.env, a.results)
     print(json.dumps(rows, indent=1) if a.json else format_table(a.env, rows))

@@ -45,7 +45,8 @@ def write_tables(cells: Iterable[Cell], results: str | Path, suite: str, banner:
     Returns:
         The paths of the text tables written.
     """
-    from precondrl.experiments.tables import collect_rows, format_table
+    from precondrl.experiments.table_text import format_table
+    from precondrl.experiments.tables import collect_rows
 
     written = []
     for group, env in sorted({(c.group, c.env) for c in cells}):

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -382,20 +381,6 @@ def plot_curves(env_id: str, curves: dict[str, dict[str, Any]], path: str | Path
     return str(path)
 
 
-def _steps(n: float) -> str:
-    return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.0f}k"
-
-
-def _num(v: Any, fmt: str) -> str:
-    return "-" if v is None or (isinstance(v, float) and v != v) else format(v, fmt)
-
-
-def _pct(mean: Any, std: Any) -> str:
-    if mean is None:
-        return "-"
-    return f"{100 * mean:.1f}" + ("" if std is None or std != std else f" +- {100 * std:.1f}")
-
-
 def paper_beside(env_id: str, methods: list[str]) -> dict[str, str]:
     """``{our method: the paper's row printed beside it}``.
 
@@ -407,119 +392,8 @@ def paper_beside(env_id: str, methods: list[str]) -> dict[str, str]:
     return {m: m for m in methods if m in paper}
 
 
-def _iqm_cell(r: dict[str, Any]) -> str:
-    if r.get("iqm") is None:
-        return "-"
-    return f"{100 * r['iqm']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
-
-
-@dataclass(frozen=True)
-class _Columns:
-    """The optional columns of a plain-text table: which of them a domain's rows show."""
-
-    fetch: bool  # success at the paper's 0.02 m
-    taxi: bool  # the routing policy
-    extra: bool  # steps to 80 % and the speed-ups
-    route: bool  # the route metrics (ours and the paper's)
-
-
-def _table_head(cols: _Columns) -> tuple[str, int]:
-    """The header line of a plain-text table and the width of our (left) half."""
-    head = f"{'Method':<38} {'Env-steps':>9} {'Success (%)':>13}"
-    if cols.fetch:
-        head += f" {'2cm (%)':>7}"
-    head += f" {'IQM [95% CI]':>20} {'Norm.ret':>8} {'seeds':>5}"
-    if cols.taxi:
-        head += f" {'policy':>8}"
-    if cols.extra:
-        head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
-    if cols.route:
-        head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
-    ours_width = len(head)
-    head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
-    if cols.route:
-        head += f" {'paper Dijk.':>11} {'paper ratio':>11} {'paper SPL':>9}"
-    return head, ours_width
-
-
-def _paper_cols(p: dict[str, Any] | None, route: bool) -> str:
-    """The paper's (right) half of a line: its steps, success and return (and route metrics), ``-`` without a row."""
-    if not p:
-        return f" | {'-':>11} {'-':>13} {'-':>9}" + (f" {'-':>11} {'-':>11} {'-':>9}" if route else "")
-    out = (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
-           f"{_num(p['norm_return'], '.2f'):>9}")
-    if route:
-        dm = p.get("dijkstra_match")
-        out += (f" {_num(None if dm is None else 100 * dm, '.1f'):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
-                f" {_num(p.get('spl'), '.2f'):>9}")
-    return out
-
-
-def _speedup_cols(r: dict[str, Any]) -> str:
-    """A Fetch row's steps to 80 % of the baseline and to the absolute level, with their speed-ups."""
-    to80 = r.get("steps_to_80pct")
-    line = f" {(_steps(to80) if to80 else '-'):>7} {_num(r.get('speedup'), '.2f'):>7}"
-    lvl, sp = r.get("steps_to_level"), _num(r.get("speedup_level"), ".2f")
-    return line + f" {(_steps(lvl) if lvl else '-'):>8} {('>=' if r.get('speedup_level_bound') else '') + sp:>7}"
-
-
-def _row_line(env_id: str, r: dict[str, Any], cols: _Columns) -> str:
-    """Our (left) half of a row's line."""
-    line = f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} {_pct(r['success_mean'], r['success_std']):>13}"
-    if cols.fetch:
-        two = r.get("success_2cm")
-        line += f" {_num(None if two is None else 100 * two, '.1f'):>7}"
-    line += f" {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}"
-    if cols.taxi:
-        line += f" {r.get('policy') or '-':>8}"
-    if cols.extra:
-        line += _speedup_cols(r)
-    if cols.route:
-        line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
-                 f" {_num(r.get('spl'), '.3f'):>5}")
-    return line
-
-
-def _setting_methods(rows: list[dict[str, Any]], setting: str, paper: dict[str, Any], beside: dict[str, str]) -> list[str]:
-    """The methods under one setting's heading; the paper's rows we have no result of sit in the paper's order."""
-    methods = [r["method"] for r in rows if r.get("setting", setting_of(r["method"])) == setting]
-    if setting == "paper":
-        methods += [m for m in paper if m not in beside.values() and m not in methods]
-        methods.sort(key=_rank)
-    return methods
-
-
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
-    """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds).
+    """Our rows beside the paper's, as a plain-text table (:func:`precondrl.experiments.table_text.format_table`)."""
+    from precondrl.experiments.table_text import format_table as text_table
 
-    Rows are grouped under one heading each: the paper's setups (with a "(no result yet)" line
-    for a paper row we have no result of), then the variants, then the references. Fetch adds the
-    success at the paper's 0.02 m (``2cm (%)``, "-" for an evaluation that did not record it), the
-    taxi the routing policy and the paper's route metrics.
-    """
-    dom = get_domain(env_id)
-    paper = dom.paper
-    cols = _Columns(fetch="success_2cm" in dom.table_columns, taxi="policy" in dom.table_columns,
-                    extra=any("speedup" in r for r in rows), route=any("spl" in r for r in rows))
-    head, ours_width = _table_head(cols)
-    lines = [f"{env_id}: ours (left) vs the paper (right)", head, "-" * len(head)]
-    beside = paper_beside(env_id, [r["method"] for r in rows])
-    by_method = {r["method"]: r for r in rows}
-    for setting in SETTINGS:
-        methods = _setting_methods(rows, setting, paper, beside)
-        if not methods:
-            continue
-        lines.append(f"-- {SETTING_HEADINGS[setting]} --")
-        for m in methods:
-            if m in by_method:
-                lines.append(_row_line(env_id, by_method[m], cols) + _paper_cols(paper.get(beside.get(m, "")), cols.route))
-            else:
-                lines.append(f"{_label(env_id, m):<38} {'(no result yet)':>38}".ljust(ours_width)
-                             + _paper_cols(paper.get(m), cols.route))
-    if rows:
-        lines.append("IQM [95% CI]: interquartile mean of the seeds' success with a stratified bootstrap interval over "
-                     "seeds (rliable); with under 4 seeds the IQM trims nothing and equals the mean.")
-    if cols.fetch and rows:
-        lines.append("Success (%): the env's is_success (cube within 0.05 m of the goal at the last step); 2cm (%): "
-                     "within 0.02 m, the paper's threshold ('-': the evaluation did not record the final distance).")
-    return "\n".join(lines)
+    return text_table(env_id, rows)
