@@ -87,7 +87,7 @@ def test_every_agent_class_offers_the_agent_protocol():
     from precondrl.agents.ppo_rnd import PPORND
     from precondrl.agents.sac_her import SACHERAgent
     from precondrl.agents.sb3 import MaskablePPOAgent
-    from precondrl.domains.astoria.gnn_trainer import GNNRunAgent
+    from precondrl.domains.astoria.gnn_agent import GNNRunAgent
 
     for cls in (PPORND, SACHERAgent, MaskablePPOAgent, GNNRunAgent):
         for name in ("learn", "act", "save", "load"):

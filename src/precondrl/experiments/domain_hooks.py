@@ -109,8 +109,8 @@ def build_compound_agent(dom: Any, config: RunConfig, placement: str) -> Agent:
 
 def build_taxi_agent(dom: Any, config: RunConfig, placement: str) -> Agent:
     """The taxi's GNN + HER trainer for the run's placement (its files in the run's ``agent/`` folder)."""
+    from precondrl.domains.astoria.gnn_agent import GNNRunAgent
     from precondrl.domains.astoria.gnn_config import GNNHERConfig
-    from precondrl.domains.astoria.gnn_trainer import GNNRunAgent
 
     return GNNRunAgent(GNNHERConfig(**{**config.agent_config, "placement": config.placement}))
 

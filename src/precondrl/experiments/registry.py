@@ -28,7 +28,7 @@ AGENTS: dict[str, str] = {
     "ppo_rnd": "precondrl.agents.ppo_rnd",
     "maskable_ppo": "precondrl.agents.sb3",
     "sac_her": "precondrl.agents.sac_her",
-    "gnn_her": "precondrl.domains.astoria.gnn_trainer",
+    "gnn_her": "precondrl.domains.astoria.gnn_agent",
 }
 """Agent name (``--agent``, ``config.json``'s ``agent``) -> the module whose ``SPEC`` describes it (imported when asked)."""
 EVAL_ROWS = (*PLACEMENTS, "maskable_ppo", *REFERENCE_ROWS)

@@ -126,6 +126,7 @@ class RoutingMetrics:
     spl: float
 
     def as_dict(self) -> dict[str, float]:
+        """The metrics as a plain dict (field name -> value), as the eval files store them."""
         return asdict(self)
 
 
