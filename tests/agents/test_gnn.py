@@ -258,7 +258,7 @@ def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run
     assert resumed.replay.total == full.replay.total and resumed.episodes == full.episodes
 
     def metrics(run):
-        return [json.dumps({k: v for k, v in json.loads(line).items() if k != "wall_s"})
+        return [json.dumps({k: v for k, v in json.loads(line).items() if k != "time/wall_s"})
                 for line in (run / "metrics.jsonl").read_text().splitlines()]
 
     assert metrics(tmp_path / "full") == metrics(tmp_path / "cut")  # rows 1500, 2000 redone, not doubled

@@ -202,7 +202,7 @@ def test_an_interrupted_run_resumed_from_its_checkpoint_is_the_uninterrupted_run
         assert torch.equal(v, resumed.rnd_pred.state_dict()[k]), k
 
     def metrics(run):
-        timing = {"sps", "rollout_s", "update_s"}
+        timing = {"time/sps", "time/rollout_s", "time/update_s"}
         return [json.dumps({k: v for k, v in json.loads(line).items() if k not in timing})
                 for line in (run / "metrics.jsonl").read_text().splitlines()]
 

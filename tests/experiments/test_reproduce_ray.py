@@ -3,10 +3,10 @@
 Two cells of a few hundred env steps (a MiniGrid baseline with its SV evaluation, a taxi SE cell on the zone-7
 graph), run once by each backend from scratch with the same seeds. Compared: the file list of every result
 folder; ``config.json`` whole; every ``eval_*.json`` but ``wall_s`` and the taxi's ``eval_wall_s``; every
-``metrics.jsonl`` row but its wall-clock columns (``sps``, ``rollout_s``, ``update_s``, ``wall_s``, ``eval_s``);
-the gzipped traces byte for byte; ``meta.json``'s ``finished`` and each session's commit, versions, resume flag
-and trained env steps (not its start time, wall time or the raw env's steps/s measured beside training); the
-tables.
+``metrics.jsonl`` row but its wall-clock columns (``time/sps``, ``time/rollout_s``, ``time/update_s``,
+``time/wall_s``, ``time/eval_s``); the gzipped traces byte for byte; ``meta.json``'s ``finished`` and each
+session's commit, versions, resume flag and trained env steps (not its start time, wall time or the raw env's
+steps/s measured beside training); the tables.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ ray = pytest.importorskip("ray")
 
 from precondrl.experiments import reproduce as rp  # noqa: E402
 
-TIMING = {"sps", "rollout_s", "update_s", "wall_s", "eval_s"}
+TIMING = {"time/sps", "time/rollout_s", "time/update_s", "time/wall_s", "time/eval_s"}
 SESSION_TIMING = {"started", "wall_s", "train_steps_per_s", "raw_env_steps_per_s_before", "raw_env_steps_per_s_after",
                   "train_to_raw_ratio"}
 SUITE = {

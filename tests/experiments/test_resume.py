@@ -23,7 +23,18 @@ import numpy as np
 import pytest
 import torch
 
-from precondrl.agents.runio import JOURNAL, CheckpointFiles, atomic_write, read_metrics, recover_checkpoint, truncate_metrics
+from precondrl.agents.runio import (
+    JOURNAL,
+    CheckpointFiles,
+    MetricKeyError,
+    atomic_write,
+    metric_key,
+    metric_rows,
+    read_metrics,
+    recover_checkpoint,
+    truncate_metrics,
+    write_metrics_row,
+)
 from precondrl.core.errors import CheckpointError
 
 PPO_ENV = "minigrid-om-1dlh"
@@ -37,7 +48,9 @@ TAXI_STEPS = 8000
 FETCH_SET = ["learning_starts=100", "batch_size=32", "net_arch=[32, 32]", "buffer_size=2000", "eval_every=100",
              "eval_episodes=1", "checkpoint_every=100"]
 FETCH_STEPS = 600
-TIMING = {"sps", "rollout_s", "update_s", "wall_s", "eval_s"}  # wall-clock columns: never equal across two runs
+# wall-clock columns, namespaced and (files written before the namespaces) flat: never equal across two runs
+TIMING = {"time/sps", "time/rollout_s", "time/update_s", "time/wall_s", "time/eval_s",
+          "sps", "rollout_s", "update_s", "wall_s", "eval_s"}
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -160,7 +173,7 @@ def test_ppo_rnd_killed_and_resumed_equals_the_uninterrupted_run(tmp_path, mode)
     full_rows, cut_rows = _rows(full / "metrics.jsonl"), _rows(cut / "metrics.jsonl")
     assert [r["update"] for r in cut_rows] == list(range(1, 17))  # no row missing, none twice
     assert _same_rows(full_rows, cut_rows)  # every metric of every update, episodes and losses included
-    assert _tb_steps(cut / "tb", "pg_loss") == _tb_steps(full / "tb", "pg_loss") == [256 * k for k in range(1, 17)]
+    assert _tb_steps(cut / "tb", "losses/pg_loss") == _tb_steps(full / "tb", "losses/pg_loss") == [256 * k for k in range(1, 17)]
     meta = json.loads((cut / "meta.json").read_text())
     assert meta["finished"] and [s["resume"] for s in meta["sessions"]] == [False, True]
     assert "wall_s" not in meta["sessions"][0] and meta["sessions"][1]["env_steps"] < PPO_STEPS
@@ -327,6 +340,64 @@ def test_a_run_killed_before_its_first_checkpoint_resumes_by_starting_over(tmp_p
     assert _same_rows(_rows(full / "metrics.jsonl"), _rows(run / "metrics.jsonl"))
     meta = json.loads((run / "meta.json").read_text())
     assert meta["finished"] and meta["sessions"][1]["restarted"] is True
+
+
+@pytest.mark.expensive
+def test_a_run_whose_metrics_hold_flat_keys_resumes_and_reads_as_the_uninterrupted_run(tmp_path):
+    from toys import KeyDoorLine, key_door_bn
+
+    from precondrl import Enforcer
+    from precondrl.agents.ppo_rnd import PPORND, PPORNDConfig
+
+    cfg = dict(total_steps=6 * 256, seed=0, checkpoint_every=2, n_envs=4, n_steps=64, epochs=1, minibatches=2,
+               hidden=16, rnd_hidden=16, rnd_out=8)
+
+    def make_env() -> Any:
+        return Enforcer(KeyDoorLine(max_steps=30), key_door_bn())
+    PPORND(make_env, PPORNDConfig(**cfg)).learn(tmp_path / "full")
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_update_3(row: dict[str, Any]) -> None:  # one update past the checkpoint at 2
+        if row["update"] == 3:
+            raise Killed
+
+    cut = tmp_path / "cut"
+    with pytest.raises(Killed):
+        PPORND(make_env, PPORNDConfig(**cfg)).learn(cut, callback=kill_at_update_3)
+    # the file as a run before the namespaced keys wrote it: every key flat
+    flat = [{k.split("/", 1)[-1]: v for k, v in row.items()} for row in read_metrics(cut / "metrics.jsonl")]
+    (cut / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in flat))
+    rows = PPORND(make_env, PPORNDConfig(**cfg)).learn(cut, resume=True)
+    assert [r["update"] for r in rows] == [3, 4, 5, 6]  # the row after the checkpoint is redone
+    raw = read_metrics(cut / "metrics.jsonl")
+    assert "success_recent" in raw[0] and "charts/success_recent" in raw[-1]  # old flat rows, then new ones
+    assert [r["global_step"] for r in raw] == [256 * k for k in range(1, 7)]
+
+    def strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+    assert _same_rows(strip(metric_rows(cut / "metrics.jsonl")), strip(metric_rows(tmp_path / "full" / "metrics.jsonl")))
+
+
+def test_metric_rows_are_written_namespaced_and_read_whichever_form_a_file_holds(tmp_path):
+    assert [metric_key(k) for k in ("global_step", "env_steps", "sps", "pg_loss", "success_eval_sv_raw",
+                                    "trace_counts_sv", "per_episode_illegal", "train_success", "losses/x")] == [
+        "global_step", "env_steps", "time/sps", "losses/pg_loss", "charts/success_eval_sv_raw", "charts/trace_counts_sv",
+        "charts/per_episode_illegal", "charts/train_success", "losses/x"]
+    with pytest.raises(MetricKeyError, match="'mystery'.*charts/"):
+        metric_key("mystery")
+    path = tmp_path / "metrics.jsonl"
+    with path.open("a") as fh:
+        fh.write('{"global_step": 256, "success_recent": 0.5, "sps": 10.0, "mystery": 1}\n')  # an older, flat row
+        with pytest.raises(MetricKeyError):
+            write_metrics_row({"global_step": 512, "mystery": 1}, fh)  # a new short name must be given a namespace
+        write_metrics_row({"global_step": 512, "success_recent": 0.75, "sps": 11.0}, fh)
+    assert json.loads(path.read_text().splitlines()[-1]) == {"global_step": 512, "charts/success_recent": 0.75,
+                                                              "time/sps": 11.0}
+    assert metric_rows(path) == [{"global_step": 256, "charts/success_recent": 0.5, "time/sps": 10.0, "mystery": 1},
+                                 {"global_step": 512, "charts/success_recent": 0.75, "time/sps": 11.0}]
 
 
 # ---------------------------------------------------------------------------------------------- run-dir I/O

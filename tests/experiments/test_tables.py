@@ -125,3 +125,23 @@ def test_the_committed_results_hold_one_folder_per_cell_the_tables_read():
                 assert res["env_id"] == env and int(res["seed"]) == int(seed), path
                 counted.add(eval_method(env, res, path))
             assert method in counted, (cell, counted)
+
+
+def test_namespaced_and_flat_metric_rows_give_the_same_curves(tmp_path):
+    from precondrl.agents.runio import namespaced_row
+
+    for s in (0, 1):
+        _run(tmp_path / "flat", f"baseline-s{s}", "baseline", s, [0.0, 0.2, 0.5, 0.8, 1.0], [0.0, 0.3, 0.6, 0.8, 1.0])
+        _run(tmp_path / "flat", f"se-s{s}", "se", s, [0.1, 0.9, 1.0, 1.0, 1.0])
+    for n_new in (5, 2):  # every row namespaced; the last two only (a flat run resumed under this code)
+        new = tmp_path / f"new{n_new}"
+        (new / ENV).mkdir(parents=True)
+        for run in (tmp_path / "flat" / ENV).iterdir():
+            (new / ENV / run.name).mkdir()
+            for f in run.iterdir():
+                (new / ENV / run.name / f.name).write_text(f.read_text())
+            rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+            rows = rows[:-n_new] + [namespaced_row(r) for r in rows[-n_new:]]
+            assert "charts/success_eval" in rows[-1]
+            (new / ENV / run.name / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+        assert collect_curves(ENV, new) == collect_curves(ENV, tmp_path / "flat")

@@ -27,7 +27,6 @@ dropped and trained again; TensorBoard hides their events).
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from collections.abc import Callable
@@ -47,7 +46,7 @@ from precondrl.agents.ppo_config import PPORNDConfig
 from precondrl.agents.ppo_nets import ActorCritic, SLSpec
 from precondrl.agents.rnd import RunningMeanStd, discounted_forward, intrinsic_reward, rnd_net
 from precondrl.agents.rollouts import AsyncRollouts, EpisodeLog, Rollout, SyncRollouts, gae
-from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics
+from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics, write_metrics_row
 from precondrl.core.errors import CheckpointError
 from precondrl.placements.learner import joint_logits, joint_to_env_action
 
@@ -186,7 +185,7 @@ class PPORND:
     # ------------------------------------------------------------------ training
     def learn(self, run_dir: str | Path | None = None, *, resume: bool = False,
               callback: Callable[[dict[str, Any]], None] | None = None, progress: bool = False) -> list[dict[str, Any]]:
-        """Train for ``total_steps``; returns per-update metric rows (also written to ``metrics.jsonl``).
+        """Train for ``total_steps``; returns per-update metric rows (short names; namespaced in ``metrics.jsonl``).
 
         Each update: collect a rollout, add RND's intrinsic rewards, compute both advantages, run the
         PPO epochs, log a row and, when due, checkpoint with the loop's own state.
@@ -263,7 +262,7 @@ class PPORND:
                        "rollout_s": round(t_upd - t_roll, 3), "update_s": round(now - t_upd, 3),
                        "intrinsic_reward": float(int_r.mean()), **episodes.summary(), **stats}
                 rows.append(row)
-                _emit(row, metrics_fh, writer, self.global_step)
+                write_metrics_row(row, metrics_fh, writer)
                 if bar is not None:
                     bar.update(batch)
                     bar.set_postfix(sps=f"{sps:.0f}", success=f"{row['success_recent']:.2f}")
@@ -400,17 +399,6 @@ def _progress(total: int, initial: int) -> Any:
     except ImportError:
         return None
     return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True)
-
-
-def _emit(row: dict[str, Any], metrics_fh: Any, writer: Any, step: int) -> None:
-    """One update's row to ``metrics.jsonl`` and its numbers to TensorBoard."""
-    if metrics_fh:
-        metrics_fh.write(json.dumps(row) + "\n")
-        metrics_fh.flush()
-    if writer:
-        for k, v in row.items():
-            if isinstance(v, int | float) and v == v:
-                writer.add_scalar(k, v, step)
 
 
 def build(make_env: Callable[[], gym.Env[Any, Any]], config: Any, *, seed: int, steps: int,

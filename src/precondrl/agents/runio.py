@@ -6,6 +6,12 @@ one step; :class:`CheckpointFiles` does that for several files that make one che
 (a model and its replay buffer): all are written first, then a journal naming them is written
 atomically, then they are moved, so a checkpoint is either wholly the old one or, once the journal
 exists, wholly the new one (:func:`recover_checkpoint` finishes the moves on the next start).
+
+Metric rows: the agents log rows with short names (``sps``, ``pg_loss``, ``success_eval``); the
+files and TensorBoard hold them namespaced CleanRL-style (``time/sps``, ``losses/pg_loss``,
+``charts/success_eval``), written by :func:`write_metrics_row`. :func:`metric_key` maps a short
+name to its namespaced one and :func:`metric_rows` reads a file with namespaced keys, so a reader
+takes the flat rows of older files and new rows alike (``docs/metrics.md`` lists every key).
 """
 
 from __future__ import annotations
@@ -18,8 +24,9 @@ from typing import Any
 
 from precondrl.core.errors import CheckpointError
 
-__all__ = ["JOURNAL", "CheckpointFiles", "atomic_write", "checkpoint_error", "dump_state", "load_state", "read_metrics",
-           "recover_checkpoint", "truncate_metrics"]
+__all__ = ["JOURNAL", "STEP_KEYS", "CheckpointFiles", "MetricKeyError", "atomic_write", "checkpoint_error", "dump_state",
+           "load_state", "metric_key", "metric_rows", "namespaced_row", "read_metrics", "recover_checkpoint", "truncate_metrics",
+           "write_metrics_row"]
 
 JOURNAL = "checkpoint.commit.json"  # the file moves of a checkpoint that is being committed
 
@@ -160,6 +167,91 @@ def truncate_metrics(path: Path, global_step: int, key: str = "global_step") -> 
         return
     keep = [line for line, row in _metric_lines(path) if row.get(key, 0) <= global_step]
     atomic_write(path, lambda tmp: tmp.write_text("".join(line + "\n" for line in keep)))
+
+
+#: keys a row holds as they are: the step and update counters (``global_step``; the taxi trainer's ``env_steps``)
+STEP_KEYS = frozenset({"global_step", "env_steps", "update", "updates"})
+
+#: the namespace of each short metric name: ``charts/`` what a learning curve plots, ``losses/`` losses and
+#: optimiser statistics, ``time/`` throughput and wall-clock
+_NAMESPACES: dict[str, str] = {
+    **dict.fromkeys(("episodes", "success_recent", "return_recent", "intrinsic_reward", "train_success", "epsilon"),
+                    "charts"),
+    **dict.fromkeys(("pg_loss", "v_loss", "entropy", "rnd_loss", "sl_loss", "clipfrac", "loss"), "losses"),
+    **dict.fromkeys(("sps", "rollout_s", "update_s", "eval_s", "wall_s"), "time"),
+}
+#: short names by prefix: ``success_eval_<placement>[_raw]``, ``trace_counts_<placement>``, ``per_episode_<kind>``
+_CHART_PREFIXES = ("success_eval", "trace_counts", "per_episode_")
+
+
+class MetricKeyError(ValueError):
+    """A metric row holds a short name with no namespace (add it to ``runio._NAMESPACES`` and docs/metrics.md)."""
+
+
+def metric_key(name: str) -> str:
+    """The namespaced key of a metric: ``"sps"`` -> ``"time/sps"``; a namespaced key or a step key as it is.
+
+    Raises:
+        MetricKeyError: ``name`` is a short name with no namespace.
+
+    Example:
+        >>> metric_key("success_eval_sv"), metric_key("losses/pg_loss"), metric_key("global_step")
+        ('charts/success_eval_sv', 'losses/pg_loss', 'global_step')
+    """
+    if "/" in name or name in STEP_KEYS:
+        return name
+    space = _NAMESPACES.get(name) or ("charts" if name.startswith(_CHART_PREFIXES) else None)
+    if space is None:
+        raise MetricKeyError(f"metric {name!r} has no namespace: name it 'charts/...', 'losses/...' or 'time/...', "
+                             "or add it to precondrl.agents.runio._NAMESPACES (and to docs/metrics.md)")
+    return f"{space}/{name}"
+
+
+def namespaced_row(row: dict[str, Any], *, strict: bool = True) -> dict[str, Any]:
+    """``row`` with every key namespaced (:func:`metric_key`): a flat row of an older file reads as a new one.
+
+    ``strict=False`` (reading) keeps a short name with no namespace as it is instead of raising.
+
+    Example:
+        >>> namespaced_row({"global_step": 256, "success_recent": 0.5, "time/sps": 900.0})
+        {'global_step': 256, 'charts/success_recent': 0.5, 'time/sps': 900.0}
+    """
+    if strict:
+        return {metric_key(k): v for k, v in row.items()}
+    out = {}
+    for k, v in row.items():
+        try:
+            out[metric_key(k)] = v
+        except MetricKeyError:
+            out[k] = v
+    return out
+
+
+def metric_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``metrics.jsonl`` with namespaced keys, whichever form the file holds (torn lines skipped).
+
+    The reader of every metric file: the flat keys of files written before the namespaces
+    (``success_eval``) read as ``charts/success_eval``, and so on.
+    """
+    return [namespaced_row(row, strict=False) for row in read_metrics(path)]
+
+
+def write_metrics_row(row: dict[str, Any], fh: Any = None, writer: Any = None) -> dict[str, Any]:
+    """Write one row, namespaced, to ``metrics.jsonl`` (the open file ``fh``) and TensorBoard (``writer``).
+
+    TensorBoard gets the row's numbers (NaN left out) at its step (``global_step``, else ``env_steps``).
+    Either target may be None. Returns the namespaced row.
+    """
+    out = namespaced_row(row)
+    if fh is not None:
+        fh.write(json.dumps(out) + "\n")
+        fh.flush()
+    if writer is not None:
+        step = out.get("global_step", out.get("env_steps"))
+        for k, v in out.items():
+            if isinstance(v, int | float) and v == v:
+                writer.add_scalar(k, v, step)
+    return out
 
 
 def dump_state(obj: Any, what: str) -> bytes | None:

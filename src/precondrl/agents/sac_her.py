@@ -17,7 +17,6 @@ an observation normaliser (SB3 ``VecNormalize``, checkpointed beside the model a
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -39,7 +38,7 @@ from precondrl.agents.action_log import (
 )
 from precondrl.agents.base import AgentSpec, steps_from_rows
 from precondrl.agents.goal_eval import SUCCESS_RADIUS, actor_in_use, evaluate_success
-from precondrl.agents.runio import CheckpointFiles, checkpoint_error, recover_checkpoint, truncate_metrics
+from precondrl.agents.runio import CheckpointFiles, checkpoint_error, recover_checkpoint, truncate_metrics, write_metrics_row
 from precondrl.agents.sac_hooks import (
     ExecutedActionMixin,
     ExecutedActionSAC,
@@ -216,9 +215,7 @@ class _EvalCallback(BaseCallback):
                                                          obs_norm=self.agent.obs_norm, averaged=False)["success_rate"]
             row["eval_s"] = round(time.perf_counter() - t, 1)
             self.rows.append(row)
-            if self.fh:
-                self.fh.write(json.dumps(row) + "\n")
-                self.fh.flush()
+            write_metrics_row(row, self.fh)
             self.t0 += time.perf_counter() - t  # evaluation time is not training time
         if self.agent.run is not None and n >= self.next_ckpt:
             self.next_ckpt += cfg.checkpoint_every

@@ -7,7 +7,6 @@ provides the method, so the BN's mask needs no extra wrapper.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 
 from precondrl.agents.base import AgentSpec, steps_from_rows
 from precondrl.agents.ppo_rnd import PPORNDConfig
-from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics
+from precondrl.agents.runio import atomic_write, checkpoint_error, truncate_metrics, write_metrics_row
 from precondrl.core.errors import CheckpointError
 
 __all__ = ["FIXED_CONFIG", "SPEC", "MaskablePPOAgent", "MaskablePPOConfig", "build"]
@@ -124,9 +123,7 @@ class MaskablePPOAgent:
                        "success_recent": float(np.mean([e["r"] > 0 for e in eps])) if eps else float("nan"),
                        "return_recent": float(np.mean([e["r"] for e in eps])) if eps else float("nan")}
                 rows.append(row)
-                if fh:
-                    fh.write(json.dumps(row) + "\n")
-                    fh.flush()
+                write_metrics_row(row, fh)
                 if ckpt is not None and len(rows) % 25 == 0:
                     atomic_write(ckpt, inner.model.save)
 

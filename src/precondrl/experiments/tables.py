@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from precondrl.agents.runio import metric_key, metric_rows
 from precondrl.domains.fetch import SUCCESS_2CM  # the paper's Fetch success: within 0.02 m at episode end
 from precondrl.experiments.registry import get_domain
 
@@ -227,7 +228,8 @@ def reference_levels(env_id: str, results_dir: str | Path = "benchmarks/results"
             for m, by_seed in sorted(per.items(), key=lambda kv: _rank(kv[0])) if setting_of(m) == "reference"}
 
 
-#: learning-curve sources in ``metrics.jsonl``, best first: (metric, step key, what it measures)
+#: learning-curve sources in ``metrics.jsonl``, best first: (metric's short name, step key, what it measures);
+#: the rows hold the metric as ``charts/<name>`` (:func:`precondrl.agents.runio.metric_key`), older files as ``<name>``
 CURVE_SOURCES: tuple[tuple[str, str, str], ...] = (
     ("success_eval", "global_step", "held-out evaluation success"),
     ("success_recent", "global_step", "training success over the last 100 episodes"),
@@ -242,7 +244,8 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
 
     Reads every ``metrics.jsonl`` beside a ``config.json`` of ``env_id`` under
     ``results_dir/<env_id>`` once, taking each ``(metric, step_key, _)`` of ``sources`` the rows
-    hold (``success_eval`` at ``global_step`` by default); a baseline run's ``<metric>_sv`` rows
+    hold (``charts/success_eval``, or an older file's ``success_eval``, at ``global_step`` by default:
+    :func:`precondrl.agents.runio.metric_rows`); a baseline run's ``<metric>_sv`` rows
     give an SV curve. Non-finite values (a training success before any episode ended) are left
     out. Runs are in path order; a run's method is :func:`run_method` (a taxi GoalVIN run of
     ``se`` is ``se_vin``).
@@ -254,9 +257,10 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
         mpath = cfg_path.parent / "metrics.jsonl"
         if cfg.get("env_id") != env_id or not mpath.exists():
             continue
-        rows = [json.loads(x) for x in mpath.read_text().splitlines() if x.strip()]
+        rows = metric_rows(mpath)  # flat (older files) or namespaced keys, read as namespaced
         for metric, step_key, _ in sources:
-            for key, method in ((metric, run_method(env_id, cfg["placement"], cfg)), (f"{metric}_sv", "sv")):
+            for key, method in ((metric_key(metric), run_method(env_id, cfg["placement"], cfg)),
+                                (metric_key(f"{metric}_sv"), "sv")):
                 curve = {int(r[step_key]): float(r[key]) for r in rows
                          if step_key in r and isinstance(r.get(key), int | float) and np.isfinite(r[key])}
                 if curve:

@@ -52,7 +52,7 @@ from precondrl.agents.goal_replay import GoalBatch, HERReplay
 from precondrl.agents.goal_vin import GoalVIN, vin_values
 from precondrl.agents.graph_tensors import GNNConfigError, GraphTensors
 from precondrl.agents.metric_gnn import GoalMetricGNN, GoalRefinedMetricGNN
-from precondrl.agents.runio import atomic_write, checkpoint_error, dump_state, load_state, truncate_metrics
+from precondrl.agents.runio import atomic_write, checkpoint_error, dump_state, load_state, truncate_metrics, write_metrics_row
 from precondrl.domains.astoria import load_network, make_bn, make_env, split_nodes, target_node, train_trip_sampler
 from precondrl.domains.astoria.gnn_config import GNNHERConfig
 from precondrl.domains.astoria.gnn_policy import QTablePolicy
@@ -414,7 +414,7 @@ class GNNHERTrainer:
         }
         if self.run_dir is not None:
             with open(self.run_dir / METRICS, "a") as f:
-                f.write(json.dumps(row) + "\n")
+                write_metrics_row(row, f)
 
     # ------------------------------------------------------------------ checkpoint
     def state_dict(self) -> dict[str, Any]:
