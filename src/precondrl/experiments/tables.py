@@ -260,7 +260,7 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
         rows = metric_rows(mpath)  # flat (older files) or namespaced keys, read as namespaced
         for metric, step_key, _ in sources:
             for key, method in ((metric_key(metric), run_method(env_id, cfg["placement"], cfg)),
-                                (metric_key(f"{metric}_sv"), "sv")):
+                                (f"{metric_key(metric)}_sv", "sv")):
                 curve = {int(r[step_key]): float(r[key]) for r in rows
                          if step_key in r and isinstance(r.get(key), int | float) and np.isfinite(r[key])}
                 if curve:
