@@ -22,7 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from precondrl.core.errors import CheckpointError
+from precondrl.core.errors import CheckpointError, PrecondError
 
 __all__ = ["JOURNAL", "STEP_KEYS", "CheckpointFiles", "MetricKeyError", "atomic_write", "checkpoint_error", "dump_state",
            "load_state", "metric_key", "metric_rows", "namespaced_row", "read_metrics", "recover_checkpoint", "truncate_metrics",
@@ -184,7 +184,7 @@ _NAMESPACES: dict[str, str] = {
 _CHART_PREFIXES = ("success_eval", "trace_counts", "per_episode_")
 
 
-class MetricKeyError(ValueError):
+class MetricKeyError(PrecondError, ValueError):
     """A metric row holds a short name with no namespace (add it to ``runio._NAMESPACES`` and docs/metrics.md)."""
 
 
