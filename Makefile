@@ -17,8 +17,10 @@ venv: $(BIN)/python
 demo: venv
 	$(BIN)/precondrl demo --steps 150000 --episodes 100
 
+# two workers (pytest-xdist) for the tests that can share the cores, then the serial ones (a local Ray instance)
 test: venv
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 -m "not serial"
+	$(BIN)/python -m pytest -m serial
 
 lint: venv
 	$(BIN)/ruff check src tests

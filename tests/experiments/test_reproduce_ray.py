@@ -83,6 +83,7 @@ def _deterministic(path: Path) -> Any:
     return path.read_text()
 
 
+@pytest.mark.serial  # a local Ray instance inside a pytest-xdist worker hangs
 @pytest.mark.expensive  # about 65 s on 2 cores (4-5 min when they are shared): ten `precondrl` subprocesses, a Ray instance
 def test_ray_backend_writes_the_local_backends_result_files(tmp_path: Path, local_ray: Any) -> None:
     local = _run(tmp_path, "local")
