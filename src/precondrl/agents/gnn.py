@@ -1,12 +1,11 @@
-"""The import path of the goal-conditioned graph agents before they were split by concern.
+"""Aliases: the graph agents' names at the ``precondrl.agents.gnn`` path, which pickled checkpoints and scripts use.
 
-The parts now live in :mod:`~precondrl.agents.graph_tensors`, :mod:`~precondrl.agents.goal_gnn`,
+The parts live in :mod:`~precondrl.agents.graph_tensors`, :mod:`~precondrl.agents.goal_gnn`,
 :mod:`~precondrl.agents.goal_vin` and :mod:`~precondrl.agents.goal_replay`; the taxi's trainer,
 config and policy under the taxi domain (:mod:`precondrl.domains.astoria.gnn_trainer`,
 :mod:`~precondrl.domains.astoria.gnn_config`, :mod:`~precondrl.domains.astoria.gnn_policy`). This
 module re-exports the agent parts; the taxi names (``GNNHERTrainer``, ``GNNHERConfig``,
-``QTablePolicy``, ...) resolve on first access from the taxi domain, so that code written against
-this path (scripts, notebooks, ``precondrl config``) keeps working while agents import no domain.
+``QTablePolicy``, ...) resolve on first access from the taxi domain, so importing it loads no domain.
 """
 
 from __future__ import annotations
