@@ -5,6 +5,7 @@ import pytest
 from toys import BitsEnv, KeyDoorLine, key_door_bn
 
 from precondrl import BNValidationError, PreconditionBN, Predicate, State, StructuralAction, Subgoal
+from precondrl.core.errors import ObservationLayoutError
 from precondrl.core.memo import TABLES, EvalCache
 
 
@@ -191,3 +192,22 @@ def test_clearing_mid_episode_changes_no_result(memo_key):
             obs, _ = env.reset(seed=step)
             t_fast.reset()
             t_ref.reset()
+
+
+
+def test_state_values_with_equal_bytes_but_another_dtype_or_shape_are_not_a_memo_hit():
+    """The memo keys a state on its dtype and shape as well as its bytes (a regression: 0j hit 0.0's entry)."""
+    bn = PreconditionBN(
+        n_actions=2, states=[State("x", lambda o: o)],
+        predicates=[Predicate("one", ("x",), lambda x: np.asarray(x).reshape(-1)[0] == 1),
+                    Predicate("flat", ("x",), lambda x: np.ndim(x) == 1)],
+        subgoals=[Subgoal("g", "one & flat")], structural=[StructuralAction("act", 1, "one & flat", serves="g")])
+    ref = bn.uncached()
+    bn.evaluate(np.zeros(3))
+    with pytest.raises(ObservationLayoutError, match="complex"):  # 0j has 0.0's bytes: it must not hit its entry
+        bn.evaluate(np.zeros(3, np.complex64))
+    one = np.array([1, 0], dtype=np.int64)
+    bn.evaluate(one)
+    for other in (one.view(np.float64), one.reshape(1, 2)):  # int64 1 has float64 5e-324's bytes; (2,) has (1, 2)'s
+        _same(bn.evaluate(other), ref.evaluate(other))
+    assert not bn.evaluate(one.view(np.float64)).predicates[0] and not bn.evaluate(one.reshape(1, 2)).predicates[1]

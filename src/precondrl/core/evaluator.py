@@ -253,10 +253,12 @@ class Evaluator:
             raise self._state_error(obs, env, e) from e
         cache: EvalCache = self._cache  # type: ignore[assignment]  # only called with a cache
         try:
-            try:  # the hot path: numpy states (arrays and scalars) keyed by their bytes
-                parts = [v.tobytes() for v in vals]
+            try:  # the hot path: numpy states (arrays and scalars) keyed by dtype, shape and bytes (the bytes
+                # alone collide: complex64 0j and float64 0.0, int64 1 and float64 5e-324, shapes (2,) and (1, 2))
+                parts = [(v.dtype, v.shape, v.tobytes()) for v in vals]
             except AttributeError:
-                parts = [v.tobytes() if isinstance(v, np.ndarray | np.generic) else v for v in vals]
+                parts = [(v.dtype, v.shape, v.tobytes()) if isinstance(v, np.ndarray | np.generic) else (type(v), v)
+                         for v in vals]
             parts.append(None if tracker is None else tracker.key)
             full_key = tuple(parts)
             key: tuple[Any, ...] | None = full_key
