@@ -242,7 +242,8 @@ def run_cell(job: CellJob) -> CellOutcome:
 def _drive(jobs: Sequence[CellJob], backend: Any, display: Display, poll_s: float) -> list[CellOutcome]:
     """Feed the backend its jobs as CPUs free up, report progress until every job has ended."""
     tracker = Tracker(jobs)
-    pending = list(tracker.jobs)
+    # the longest cells first (by their expected seconds), so the CPUs finish together: the short cells fill the gaps
+    pending = sorted(tracker.jobs, key=lambda j: -j.cell.weight)
     outcomes = [CellOutcome(j.cell.key, "skipped") for j in jobs if j.state == "done"]
     try:
         while pending or backend.busy():
