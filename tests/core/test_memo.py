@@ -194,7 +194,6 @@ def test_clearing_mid_episode_changes_no_result(memo_key):
             t_ref.reset()
 
 
-
 def test_state_values_with_equal_bytes_but_another_dtype_or_shape_are_not_a_memo_hit():
     """The memo keys a state on its dtype and shape as well as its bytes (a regression: 0j hit 0.0's entry)."""
     bn = PreconditionBN(

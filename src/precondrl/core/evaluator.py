@@ -255,7 +255,7 @@ class Evaluator:
         try:
             try:  # the hot path: numpy states (arrays and scalars) keyed by dtype, shape and bytes (the bytes
                 # alone collide: complex64 0j and float64 0.0, int64 1 and float64 5e-324, shapes (2,) and (1, 2))
-                parts = [(v.dtype, v.shape, v.tobytes()) for v in vals]
+                parts: list[Any] = [(v.dtype, v.shape, v.tobytes()) for v in vals]
             except AttributeError:
                 parts = [(v.dtype, v.shape, v.tobytes()) if isinstance(v, np.ndarray | np.generic) else (type(v), v)
                          for v in vals]
