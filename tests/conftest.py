@@ -7,6 +7,15 @@ sys.path.insert(0, os.path.dirname(__file__))
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("PRECONDRL_RAW_RATE_STEPS", "300")  # training runs measure the raw env briefly (subprocesses too)
 
+try:  # hypothesis searches at random locally; under CI the same fixed search every run, so a red CI is a regression
+    from hypothesis import settings
+
+    settings.register_profile("ci", derandomize=True, database=None)
+    if os.environ.get("CI"):
+        settings.load_profile("ci")
+except ImportError:  # the dev extra is not installed: the property tests are skipped or fail on their own import
+    pass
+
 
 @pytest.fixture(scope="session")
 def zone7_net():

@@ -40,8 +40,8 @@ N_RULES, N_TREES, N_SPECS, N_OBS = (int(n * SCALE) for n in (6000, 1000, 4000, 6
 TARGET = 10_000  # rule and spec cases together (issue 38)
 assert N_RULES + N_TREES + N_SPECS >= TARGET * min(SCALE, 1)
 
-# random search locally (it found the memo's dtype collision); a fixed search in CI, so a red CI is a regression
-FUZZ = settings(deadline=None, database=None, derandomize=bool(os.environ.get("CI")),
+# random locally (it found the memo's dtype collision), fixed under CI (the "ci" profile of conftest.py)
+FUZZ = settings(deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
 COUNTS: dict[str, int] = {}
 
