@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from precondrl.core.audit import trace_lines
-from precondrl.experiments.tables import METHOD_LABELS, eval_method
+from precondrl.experiments.tables import eval_method
+from precondrl.experiments.tables import method_index as method_rank
 
 __all__ = ["ReportCell", "meta_sessions", "method_rank", "report_cells", "rule_counts", "shown_path", "trace_file"]
-
-_ORDER = list(METHOD_LABELS)
 
 
 def shown_path(path: Path) -> str:
@@ -60,11 +59,6 @@ def report_cells(env_id: str, folder: Path) -> list[ReportCell]:
         method = eval_method(env_id, r, p, configs)  # a taxi GoalVIN run of `se` is `se_vin`, as in the table
         per[(method, int(r["seed"]))] = ReportCell(method, int(r["seed"]), p, r)
     return sorted(per.values(), key=lambda c: (method_rank(c.method), c.seed))
-
-
-def method_rank(method: str) -> int:
-    """The position of ``method`` in the tables' order (unknown methods last)."""
-    return _ORDER.index(method) if method in _ORDER else len(_ORDER)
 
 
 def trace_file(cell: ReportCell) -> Path | None:

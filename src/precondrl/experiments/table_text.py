@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from precondrl.experiments.registry import get_domain
-from precondrl.experiments.tables import SETTING_HEADINGS, SETTINGS, _rank, paper_beside, setting_of
+from precondrl.experiments.tables import SETTING_HEADINGS, SETTINGS, paper_beside, row_rank, setting_of
 from precondrl.experiments.tables import method_label as _label
 
 __all__ = ["format_table"]
@@ -109,7 +109,7 @@ def _setting_methods(rows: list[dict[str, Any]], setting: str, paper: dict[str, 
     methods = [r["method"] for r in rows if r.get("setting", setting_of(r["method"])) == setting]
     if setting == "paper":
         methods += [m for m in paper if m not in beside.values() and m not in methods]
-        methods.sort(key=_rank)
+        methods.sort(key=row_rank)
     return methods
 
 

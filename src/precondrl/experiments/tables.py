@@ -23,7 +23,7 @@ from precondrl.experiments.registry import get_domain
 
 __all__ = ["CURVE_SOURCES", "METHOD_LABELS", "PAPER_METHODS", "PAPER_PLACEMENT", "REFERENCE_METHODS", "SETTINGS",
            "SETTING_HEADINGS", "SUCCESS_2CM", "collect_rows", "collect_run_curves", "eval_method", "format_table",
-           "method_label", "paper_beside", "plot_curves", "reference_levels", "run_method", "setting_of"]
+           "method_index", "method_label", "paper_beside", "plot_curves", "reference_levels", "row_rank", "run_method", "setting_of"]
 
 # Row order: the paper's setups, then the variants, then the references (report.py sorts by this too).
 METHOD_LABELS = {
@@ -85,8 +85,14 @@ _ORDER = list(METHOD_LABELS)
 ROUTE_KEYS = ("dijkstra_match", "path_ratio", "spl")
 
 
-def _rank(method: str) -> tuple[int, int, str]:
-    return SETTINGS.index(setting_of(method)), _ORDER.index(method) if method in _ORDER else len(_ORDER), method
+def method_index(method: str) -> int:
+    """The position of ``method`` in the tables' order (:data:`METHOD_LABELS`; unknown methods last)."""
+    return _ORDER.index(method) if method in _ORDER else len(_ORDER)
+
+
+def row_rank(method: str) -> tuple[int, int, str]:
+    """The sort key of a table row: its setting (paper, variant, reference), then :func:`method_index`, then its name."""
+    return SETTINGS.index(setting_of(method)), method_index(method), method
 
 
 def run_method(env_id: str, placement: str, config: dict[str, Any] | None) -> str:
@@ -186,7 +192,7 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
     per = _evaluations(env_id, results_dir)
     rows = []
     speed = speedups(collect_curves(env_id, results_dir))
-    for method in sorted(per, key=_rank):
+    for method in sorted(per, key=row_rank):
         by_seed = dict(sorted(per[method].items()))
         res = list(by_seed.values())
         succ = np.array([r["success_rate"] for r in res])
@@ -225,7 +231,7 @@ def reference_levels(env_id: str, results_dir: str | Path = "benchmarks/results"
     """``{reference method: mean success over its seeds}`` (drawn as flat lines by :func:`plot_curves`)."""
     per = _evaluations(env_id, results_dir) if Path(results_dir).exists() else {}
     return {m: float(np.mean([r["success_rate"] for r in by_seed.values()]))
-            for m, by_seed in sorted(per.items(), key=lambda kv: _rank(kv[0])) if setting_of(m) == "reference"}
+            for m, by_seed in sorted(per.items(), key=lambda kv: row_rank(kv[0])) if setting_of(m) == "reference"}
 
 
 #: learning-curve sources in ``metrics.jsonl``, best first: (metric's short name, step key, what it measures);
@@ -348,7 +354,7 @@ def plot_curves(env_id: str, curves: dict[str, dict[str, Any]], path: str | Path
     import matplotlib.pyplot as plt
 
     groups: dict[str, list[str]] = {k: [] for k in SETTINGS}
-    for method in sorted(curves, key=_rank):
+    for method in sorted(curves, key=row_rank):
         groups[setting_of(method)].append(method)
     flat = {m: float(v) for m, v in (references or {}).items() if v is not None and np.isfinite(v)}
     two = bool(groups["variant"])
