@@ -51,6 +51,28 @@ def test_reads_only_its_listed_inputs(zone7_graph):
     assert model._edge_features(zone7_graph).shape[-1] == len(INPUTS["edge"])
 
 
+def test_laplacian_positional_encodings_are_the_graphs_smoothest_eigenvectors_and_an_input(zone7_graph):
+    pe = zone7_graph.laplacian_pe(4)
+    n = zone7_graph.n_nodes
+    assert pe.shape == (n, 4) and pe is zone7_graph.laplacian_pe(4)  # computed once per k
+    assert torch.allclose(pe.T @ pe / n, torch.eye(4), atol=1e-4)  # orthonormal, scaled by sqrt(N)
+    assert torch.all(pe[pe.abs().argmax(0), torch.arange(4)] > 0)  # each sign fixed
+    assert torch.allclose(zone7_graph.laplacian_pe(2), pe[:, :2])  # the smoothest first
+    for bad in (0, n):
+        with pytest.raises(GNNConfigError, match="laplacian_pe"):
+            zone7_graph.laplacian_pe(bad)
+    torch.manual_seed(0)
+    model = _trained_like(GoalMetricGNN(hidden=8, iterations=2, embed=4, lap_pe=3))
+    rec = _Recording(zone7_graph)
+    model.node_values(rec, [0, 3])  # type: ignore[arg-type]
+    assert "laplacian_pe" in rec.read and "line_units" not in rec.read and "pos_km" not in rec.read
+    assert model.enc[0].in_features == len(INPUTS["node"]) + 3
+    model.node_values(zone7_graph, [0, 9]).sum().backward()
+    assert torch.any(model.enc[0].weight.grad[:, len(INPUTS["node"]):] != 0)  # the encodings reach the values
+    with pytest.raises(GNNConfigError, match="lap_pe"):
+        GoalMetricGNN(lap_pe=-1)
+
+
 def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(zone7_graph):
     torch.manual_seed(5)
     refined = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=3)

@@ -90,6 +90,40 @@ class GraphTensors:
         self.move_slot = torch.as_tensor(slot, dtype=torch.long)  # (E,) its slot
         # PyG edge_index of value flow: from a move's end (source j) to its start (target i)
         self.value_edge_index = torch.stack([self.nbr[self.move_src, self.move_slot], self.move_src])
+        self._laplacian_pe: dict[int, torch.Tensor] = {}
+
+    def laplacian_pe(self, k: int) -> torch.Tensor:
+        """``(N, k)`` Laplacian positional encodings: the graph's ``k`` smoothest non-trivial eigenvectors.
+
+        Eigenvectors 1..k (by eigenvalue) of the symmetric normalised Laplacian
+        ``I - D^-1/2 A D^-1/2`` of the undirected street graph (a street between two nodes in either
+        direction is one edge), scaled by ``sqrt(N)`` so their entries are O(1). Each eigenvector's sign
+        is fixed so that its largest-magnitude entry is positive. They encode where a node sits in the
+        graph's connectivity (which side of a bridge or a barrier), not a route, a hop count or a
+        distance to any goal. Computed once per ``k`` (a dense eigendecomposition: a few hundred ms for
+        a graph of a thousand nodes).
+
+        Raises:
+            GNNConfigError: ``k`` < 1 or >= the number of nodes.
+        """
+        k = int(k)
+        if not 1 <= k < self.n_nodes:
+            raise GNNConfigError(f"laplacian_pe: k must be in 1..{self.n_nodes - 1} for this graph, got {k}")
+        cached = self._laplacian_pe.get(k)
+        if cached is None:
+            n = self.n_nodes
+            adj = np.zeros((n, n))
+            src, dst = self.move_src.numpy(), self.nbr[self.move_src, self.move_slot].numpy()
+            adj[src, dst] = adj[dst, src] = 1.0
+            np.fill_diagonal(adj, 0.0)
+            deg = adj.sum(1)
+            inv = np.where(deg > 0, 1.0 / np.sqrt(np.maximum(deg, 1e-12)), 0.0)
+            lap = np.eye(n) - inv[:, None] * adj * inv[None, :]
+            _, vec = np.linalg.eigh(lap)
+            pe = vec[:, 1 : k + 1] * math.sqrt(n)
+            sign = np.sign(pe[np.abs(pe).argmax(axis=0), np.arange(k)])
+            cached = self._laplacian_pe[k] = torch.as_tensor(pe * np.where(sign == 0, 1.0, sign), dtype=torch.float32)
+        return cached
 
     def check_goals(self, goals: Any) -> torch.Tensor:
         """``goals`` as a 1-d long tensor of node indices.

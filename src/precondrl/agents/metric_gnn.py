@@ -3,8 +3,10 @@
 :class:`GoalMetricGNN` (``arch="metric"``) is the taxi's learned GNN policy:
 
 * **Inputs** (listed in :data:`INPUTS`; geometry and degrees only): per node its normalised
-  planar position, in/out degree and mean out-edge length; per move its length and heading. Nothing
-  encodes a route, a hop count or a distance to a goal, and nothing depends on the goal.
+  planar position, in/out degree and mean out-edge length, and optionally (``lap_pe=k``) the
+  graph's ``k`` smoothest Laplacian eigenvectors (:meth:`GraphTensors.laplacian_pe`); per move its
+  length and heading. Nothing encodes a route, a hop count or a distance to a goal, and nothing
+  depends on the goal.
 * **Message passing** (weight-tied rounds, gated update): ``h_0 = MLP(node features)``; each of
   ``iterations`` rounds sends ``m(n <- u) = MLP([h_u, h_n, e_nu])`` along every move, in both
   directions (from out-neighbours and from in-neighbours, two message functions), aggregates each
@@ -40,9 +42,11 @@ __all__ = ["INPUTS", "GoalMetricGNN", "GoalRefinedMetricGNN"]
 
 INPUTS = {
     "node": ("x_norm", "y_norm", "out_degree", "in_degree", "mean_out_length"),
+    "positional": ("laplacian_eigenvectors",),
     "edge": ("length", "heading_x", "heading_y"),
 }
-"""Every input :class:`GoalMetricGNN` reads (``GraphTensors.static`` columns, then per move); tests pin it."""
+"""Every input :class:`GoalMetricGNN` reads (``GraphTensors.static`` columns, the ``lap_pe`` Laplacian
+eigenvectors when asked for, then per move); tests pin it."""
 
 
 class _Reverse:
@@ -73,9 +77,10 @@ class GoalMetricGNN(GoalValueNet):
         hidden: width of the node states.
         iterations: weight-tied message-passing rounds.
         embed: dimensions of each half of the embedding (asymmetric ``a`` and symmetric ``s``).
+        lap_pe: Laplacian eigenvectors added to each node's inputs (0: none).
 
     Raises:
-        GNNConfigError: a size < 1.
+        GNNConfigError: a size < 1, or ``lap_pe`` < 0.
 
     Example:
         >>> from precondrl.domains.astoria import load_network  # doctest: +SKIP
@@ -84,13 +89,15 @@ class GoalMetricGNN(GoalValueNet):
         torch.Size([2, 179])
     """
 
-    def __init__(self, hidden: int = 64, iterations: int = 8, embed: int = 32) -> None:
+    def __init__(self, hidden: int = 64, iterations: int = 8, embed: int = 32, lap_pe: int = 0) -> None:
         super().__init__()
         if min(int(hidden), int(iterations), int(embed)) < 1:
             raise GNNConfigError(f"hidden, iterations and embed must be >= 1, got {hidden!r}, {iterations!r}, {embed!r}")
-        self.hidden, self.iterations, self.embed = int(hidden), int(iterations), int(embed)
+        if int(lap_pe) < 0:
+            raise GNNConfigError(f"lap_pe must be >= 0 (0: no Laplacian positional encoding), got {lap_pe!r}")
+        self.hidden, self.iterations, self.embed, self.lap_pe = int(hidden), int(iterations), int(embed), int(lap_pe)
         h = self.hidden
-        n_node, n_edge = len(INPUTS["node"]), len(INPUTS["edge"])
+        n_node, n_edge = len(INPUTS["node"]) + self.lap_pe, len(INPUTS["edge"])
         self.enc = nn.Sequential(nn.Linear(n_node, h), nn.ReLU(), nn.Linear(h, h))
         self.nodes_lin = nn.Linear(h, 4 * h)  # [A_out h_u | B_out h_n | A_in h_u | B_in h_n] in one matmul
         self.edge_out = nn.Linear(n_edge, h)
@@ -141,7 +148,7 @@ class GoalMetricGNN(GoalValueNet):
         feat = self._edge_features(graph)
         e_out = self.edge_out(feat) + (~graph.mask)[..., None].float() * -1e4
         e_in = self.edge_in(feat[rev.src, rev.slot]) + (~rev.mask)[..., None].float() * -1e4
-        h = self.enc(graph.static)
+        h = self.enc(graph.static if not self.lap_pe else torch.cat([graph.static, graph.laplacian_pe(self.lap_pe)], dim=1))
         hd = self.hidden
         for _ in range(self.iterations):
             ab = self.nodes_lin(h)
@@ -190,13 +197,14 @@ class GoalRefinedMetricGNN(GoalMetricGNN):
     Args:
         hidden, iterations, embed: as :class:`GoalMetricGNN`.
         refine: goal-conditioned rounds (the refinement's reach in moves).
+        lap_pe: as :class:`GoalMetricGNN`.
 
     Raises:
-        GNNConfigError: a size < 1.
+        GNNConfigError: a size < 1, or ``lap_pe`` < 0.
     """
 
-    def __init__(self, hidden: int = 32, iterations: int = 6, embed: int = 16, refine: int = 8) -> None:
-        super().__init__(hidden, iterations, embed)
+    def __init__(self, hidden: int = 32, iterations: int = 6, embed: int = 16, refine: int = 8, lap_pe: int = 0) -> None:
+        super().__init__(hidden, iterations, embed, lap_pe)
         if int(refine) < 1:
             raise GNNConfigError(f"refine must be >= 1, got {refine!r}")
         self.refine = int(refine)

@@ -51,6 +51,10 @@ class GNNHERConfig:
     refine: int = 0
     """``arch="metric"`` only: goal-conditioned refinement rounds on top of the quasimetric (0: none,
     :class:`~precondrl.agents.metric_gnn.GoalMetricGNN`; > 0: :class:`~precondrl.agents.metric_gnn.GoalRefinedMetricGNN`)."""
+    lap_pe: int = 0
+    """``arch="metric"`` only: the street graph's smoothest Laplacian eigenvectors added to each node's inputs
+    (>= 0; 0: none), a positional encoding of where a node sits in the graph's connectivity
+    (:meth:`~precondrl.agents.graph_tensors.GraphTensors.laplacian_pe`)."""
     iterations: int = 24
     """Propagation steps per forward (>= 1): shared-layer applications of ``mpnn`` (its receptive field in
     hops), Bellman backups of ``vin`` (it stops earlier at the exact fixed point), message-passing rounds of

@@ -172,8 +172,8 @@ class GNNHERTrainer:
             return GoalVIN(c.hidden, c.iterations, backup=c.vin_backup)
         if c.arch == "metric":
             if c.refine:
-                return GoalRefinedMetricGNN(c.hidden, c.iterations, c.embed, c.refine)
-            return GoalMetricGNN(c.hidden, c.iterations, c.embed)
+                return GoalRefinedMetricGNN(c.hidden, c.iterations, c.embed, c.refine, c.lap_pe)
+            return GoalMetricGNN(c.hidden, c.iterations, c.embed, c.lap_pe)
         return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 
     def _make_envs(self) -> list[Any]:
