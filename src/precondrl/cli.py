@@ -87,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                                      "baseline run")
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed (default 1000000)")
     e.add_argument("--deterministic", action="store_true", help="argmax actions instead of sampling")
+    e.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
+                   help="domain options over the run's own, for this evaluation only (recorded in the eval file), "
+                        "e.g. the Fetch grasp zone SV verifies a baseline under")
     e.add_argument("--json", action="store_true")
 
     tb = sub.add_parser("table", help="the paper's table for ENV from result files, beside the paper's numbers")
@@ -218,7 +221,7 @@ def _cmd_eval(a: argparse.Namespace) -> None:
     from precondrl.experiments.runs import EVAL_SEED, evaluate_run
 
     res = evaluate_run(a.run_dir, a.episodes, a.seed if a.seed is not None else EVAL_SEED, a.placement,
-                       a.deterministic)
+                       a.deterministic, _overrides(a.env_set))
     if a.json:
         print(json.dumps({k: v for k, v in res.items() if k not in ("success", "lengths")}, indent=1))
     else:

@@ -60,6 +60,15 @@ def test_train_eval_table_end_to_end(tmp_path, capsys):
     # an existing run is not overwritten; SV cannot be evaluated on an SE run
     assert main(["train", ENV, "--placement", "se", "--steps", "512", "--out", str(run), "--no-progress"]) == 2
     assert main(["eval", str(run), "--placement", "sv", "--episodes", "2"]) == 2
+    # an evaluation under other domain options (here a NoisyBN's flips) records them; a bad one writes nothing
+    base_run = results / "baseline-s0"
+    before = (base_run / "eval_sv.json").read_text()
+    assert json.loads(before)["env_config"] is None
+    assert main(["eval", str(base_run), "--episodes", "2", "--placement", "sv", "--env-set", "bn_flip=0.2"]) == 2
+    assert "bn_flip_p" in capsys.readouterr().err and (base_run / "eval_sv.json").read_text() == before
+    assert main(["eval", str(base_run), "--episodes", "2", "--placement", "sv", "--env-set", "bn_flip_p=0.2"]) == 0
+    assert json.loads((base_run / "eval_sv.json").read_text())["env_config"] == {"bn_flip_p": 0.2}
+    assert json.loads((base_run / "config.json").read_text()).get("env_config") is None  # the run is unchanged
 
 
 @pytest.mark.expensive

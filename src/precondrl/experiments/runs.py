@@ -8,6 +8,7 @@ plus ``trace_<placement>.jsonl`` (every structural firing, block and override).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -241,10 +242,7 @@ def train(env_id: str, placement: str, steps: int, seed: int, out: str | Path | 
         if cfg_path.exists():
             raise PrecondError(f"{str(run)!r} already holds a run; pass --resume to continue it or --out elsewhere")
         agent_cfg = spec.config(steps, seed, agent_overrides or {})
-        try:
-            dom.env_kwargs(env_config)
-        except (TypeError, ValueError) as e:
-            raise PrecondError(f"bad --env-set option: {e}") from e
+        _check_env_options(dom, env_config)
         config = RunConfig(env_id, placement, steps, seed, max_steps or dom.t_max, dom.t_max, spec.name, agent_cfg,
                            dict(env_config) if env_config else None, apparatus)
         run.mkdir(parents=True, exist_ok=True)
@@ -381,11 +379,23 @@ def run_episodes(make_env: Callable[[], Any], policy: EpisodePolicy, episodes: i
             "success": succ.astype(int).tolist(), "lengths": lens.tolist()}
 
 
+def _check_env_options(dom: Domain, options: dict[str, Any] | None) -> None:
+    """Raise a :class:`PrecondError` naming a bad ``--env-set`` option of ``dom``."""
+    try:
+        dom.env_kwargs(options)
+    except (TypeError, ValueError) as e:
+        raise PrecondError(f"bad --env-set option: {e}") from e
+
+
 def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = EVAL_SEED,
-                 placement: str | None = None, deterministic: bool = False) -> dict[str, Any]:
+                 placement: str | None = None, deterministic: bool = False,
+                 env_config: dict[str, Any] | None = None) -> dict[str, Any]:
     """Evaluate a run on fresh seeds; ``placement="sv"`` on a baseline run applies the verifier.
 
-    ``"sv_block"`` is the verifier without auto-firing (blocking only).
+    ``"sv_block"`` is the verifier without auto-firing (blocking only). ``env_config`` overrides
+    domain options of the run's own (``--env-set``) for this evaluation only, e.g. the BN grounding
+    a baseline's weights are verified under; the eval file records the options it ran with
+    (``env_config``).
 
     Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory (the taxi:
     ``eval_<row>.json`` of its row and of the reference rows, by the domain's own evaluation).
@@ -396,10 +406,14 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     """
     run = Path(run_dir)
     config = RunConfig.from_json(run)
+    dom = get_domain(config.env_id)
+    if env_config:
+        merged = {**(config.env_config or {}), **env_config}
+        _check_env_options(dom, merged)  # before anything runs
+        config = dataclasses.replace(config, env_config=merged)
     placement = placement or config.placement
     if placement not in EVAL_ROWS:
         raise UnknownPlacementError(f"unknown placement {placement!r}; use one of {', '.join(EVAL_ROWS)}")
-    dom = get_domain(config.env_id)
     if dom.evaluate is not None:
         return dom.evaluate(run, config, placement, episodes, seed, deterministic)
     trained = dom.trained_placement(config.placement)
@@ -423,7 +437,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     steps = getattr(agent, "global_step", None)  # the checkpoint's own step count when the agent keeps one
     res.update({"placement": placement, "run_placement": config.placement, "env_id": config.env_id,
                 "seed": config.seed, "env_steps": int(steps) if steps else _trained_steps(run, config),
-                "eval_seed": seed,
+                "eval_seed": seed, "env_config": dict(config.env_config) if config.env_config else None,
                 "max_steps": config.max_steps, "t_max": dom.t_max,
                 "deterministic": res.get("deterministic", deterministic),  # SAC: always its mean action
                 "wall_s": round(time.perf_counter() - t0, 1), "trace": trace_path.name})
