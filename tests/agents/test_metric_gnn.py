@@ -73,6 +73,42 @@ def test_laplacian_positional_encodings_are_the_graphs_smoothest_eigenvectors_an
         GoalMetricGNN(lap_pe=-1)
 
 
+def test_the_move_head_starts_at_the_quasimetrics_q_and_learns(zone7_graph):
+    torch.manual_seed(3)
+    headed = _trained_like(GoalMetricGNN(hidden=8, iterations=2, embed=4, move_head=6))
+    plain = GoalMetricGNN(hidden=8, iterations=2, embed=4)
+    plain.load_state_dict({k: v for k, v in headed.state_dict().items() if not k.startswith("head.")})
+    rec = _Recording(zone7_graph)
+    q = headed.q_values(rec, [0, 3])  # type: ignore[arg-type]
+    assert "line_units" not in rec.read and "pos_km" not in rec.read
+    assert torch.equal(q, plain.q_values(zone7_graph, [0, 3]))  # the correction starts at zero
+    with torch.no_grad():
+        headed.head[-1].weight.normal_(0.0, 0.3)
+        headed.head[0].bias.normal_(0.0, 0.3)
+    q = headed.q_values(zone7_graph, [0, 9])
+    assert torch.all(torch.isinf(q[:, ~zone7_graph.mask]))  # invalid slots stay -inf
+    with torch.no_grad():  # the split first layer is the head on the concatenated per-move features
+        g, graph = torch.tensor([0, 9]), zone7_graph
+        a, s_ = headed.embeddings(graph)
+        phi = torch.cat([a, s_], dim=1)
+        rel = phi[None] - phi[g][:, None]
+        v = headed.node_values(graph, g)
+        q0 = -graph.cost[None] + v[:, graph.nbr]
+        res = ((q0 - v[..., None]) / (graph.span_km / graph.km_per_unit)).clamp(-1.0, 1.0)[..., None]
+        b, n, d = q0.shape
+        feat = torch.cat([rel[:, :, None].expand(b, n, d, -1), rel[:, graph.nbr],
+                          headed._edge_features(graph)[None].expand(b, -1, -1, -1), res], dim=-1)
+        explicit = (q0 + headed.head(feat).squeeze(-1)).masked_fill(~graph.mask[None], float("-inf"))
+        assert torch.allclose(q.detach(), explicit, atol=1e-4)
+    q.masked_fill(~zone7_graph.mask[None], 0.0).sum().backward()
+    for name, p in headed.named_parameters():
+        assert p.grad is not None and torch.any(p.grad != 0), name
+    with pytest.raises(GNNConfigError, match="move_head"):
+        GoalMetricGNN(move_head=-1)
+    with pytest.raises(GNNConfigError, match="move_head"):
+        GNNHERConfig(arch="metric", refine=4, move_head=8).validate()
+
+
 def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(zone7_graph):
     torch.manual_seed(5)
     refined = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=3)

@@ -30,7 +30,7 @@ pair: a goal's value map is a comparison of embeddings, not a search.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -78,9 +78,14 @@ class GoalMetricGNN(GoalValueNet):
         iterations: weight-tied message-passing rounds.
         embed: dimensions of each half of the embedding (asymmetric ``a`` and symmetric ``s``).
         lap_pe: Laplacian eigenvectors added to each node's inputs (0: none).
+        move_head: width of a per-move correction (0: none): ``Q(n, k | g) = -c(n, k) + V(m | g) +
+            A(n, k | g)``, ``A`` an MLP of one move's embedding differences to the goal (``phi(n) - phi(g)``,
+            ``phi(m) - phi(g)``), its features and its one-move residual ``-c + V(m) - V(n)``; zero at
+            initialisation, so the untrained net is the plain quasimetric's. One layer per (node, move,
+            goal): no message passing per goal, no route summed.
 
     Raises:
-        GNNConfigError: a size < 1, or ``lap_pe`` < 0.
+        GNNConfigError: a size < 1, or ``lap_pe`` or ``move_head`` < 0.
 
     Example:
         >>> from precondrl.domains.astoria import load_network  # doctest: +SKIP
@@ -89,12 +94,13 @@ class GoalMetricGNN(GoalValueNet):
         torch.Size([2, 179])
     """
 
-    def __init__(self, hidden: int = 64, iterations: int = 8, embed: int = 32, lap_pe: int = 0) -> None:
+    def __init__(self, hidden: int = 64, iterations: int = 8, embed: int = 32, lap_pe: int = 0,
+                 move_head: int = 0) -> None:
         super().__init__()
         if min(int(hidden), int(iterations), int(embed)) < 1:
             raise GNNConfigError(f"hidden, iterations and embed must be >= 1, got {hidden!r}, {iterations!r}, {embed!r}")
-        if int(lap_pe) < 0:
-            raise GNNConfigError(f"lap_pe must be >= 0 (0: no Laplacian positional encoding), got {lap_pe!r}")
+        if int(lap_pe) < 0 or int(move_head) < 0:
+            raise GNNConfigError(f"lap_pe and move_head must be >= 0 (0: none), got {lap_pe!r}, {move_head!r}")
         self.hidden, self.iterations, self.embed, self.lap_pe = int(hidden), int(iterations), int(embed), int(lap_pe)
         h = self.hidden
         n_node, n_edge = len(INPUTS["node"]) + self.lap_pe, len(INPUTS["edge"])
@@ -114,6 +120,12 @@ class GoalMetricGNN(GoalValueNet):
         with torch.no_grad():
             self.pos.weight.zero_()
             self.pos.weight[0, 0] = self.pos.weight[1, 1] = 1.0
+        self.move_head = int(move_head)
+        if self.move_head:
+            head_last = nn.Linear(self.move_head, 1)
+            nn.init.zeros_(head_last.weight)  # the correction starts at zero
+            nn.init.zeros_(head_last.bias)
+            self.head = nn.Sequential(nn.Linear(4 * self.embed + n_edge + 1, self.move_head), nn.ReLU(), head_last)
         self.forward_count = 0
         self._reverse: dict[int, _Reverse] = {}
 
@@ -169,9 +181,37 @@ class GoalMetricGNN(GoalValueNet):
         self.forward_count += g.numel()
         return self._metric_values(graph, g, self._node_states(graph))
 
+    def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N, D)`` Q of every move, with the per-move correction when ``move_head`` (else the afterstate form)."""
+        if not self.move_head or values is not None:
+            return super().q_values(graph, goals, values)
+        g = graph.check_goals(goals)
+        self.forward_count += g.numel()
+        a, s = self._readout(graph, self._node_states(graph))
+        v = self._quasimetric(graph, g, a, s)  # (B, N)
+        scale = graph.span_km / graph.km_per_unit
+        q0 = -graph.cost[None] + v[:, graph.nbr]  # (B, N, D)
+        residual = ((q0 - v[..., None]) / scale).clamp(-1.0, 1.0)[..., None]  # one move: -c + V(m) - V(n)
+        # the head's first layer on [phi(n) - phi(g), phi(m) - phi(g), move features, residual], split by part
+        # (a linear map of a difference is the difference of the maps: no (B, N, D, 4E) tensor is built)
+        first, last = cast(nn.Linear, self.head[0]), cast(nn.Linear, self.head[2])
+        e2 = 2 * self.embed
+        w_n, w_m, w_e, w_r = first.weight.split([e2, e2, len(INPUTS["edge"]), 1], dim=1)
+        phi = torch.cat([a, s], dim=1)  # (N, 2E)
+        p_n, p_m = phi @ w_n.T, phi @ w_m.T  # (N, H)
+        at_move = p_n[:, None] + p_m[graph.nbr] + self._edge_features(graph) @ w_e.T + first.bias  # (N, D, H)
+        hidden = torch.relu(at_move[None] - (p_n + p_m)[g][:, None, None] + residual * w_r[:, 0])
+        q = q0 + last(hidden).squeeze(-1)
+        return q.masked_fill(~graph.mask[None], float("-inf"))
+
     def _metric_values(self, graph: GraphTensors, g: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """``-d(n, g)`` from the node states ``h`` (0 at each goal)."""
         a, s = self._readout(graph, h)
+        return self._quasimetric(graph, g, a, s)
+
+    @staticmethod
+    def _quasimetric(graph: GraphTensors, g: torch.Tensor, a: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """``-d(n, g)`` from the embedding halves (0 at each goal)."""
         asym = torch.relu(a[None, :, :] - a[g][:, None, :]).amax(dim=-1)
         diff = s[None, :, :] - s[g][:, None, :]
         sym = torch.sqrt((diff * diff).sum(dim=-1) + 1e-8) - 1e-4  # smooth at 0, exactly 0 at n = g

@@ -55,6 +55,9 @@ class GNNHERConfig:
     """``arch="metric"`` only: the street graph's smoothest Laplacian eigenvectors added to each node's inputs
     (>= 0; 0: none), a positional encoding of where a node sits in the graph's connectivity
     (:meth:`~precondrl.agents.graph_tensors.GraphTensors.laplacian_pe`)."""
+    move_head: int = 0
+    """``arch="metric"`` without ``refine`` only: width of a per-move, goal-conditioned correction of Q (>= 0; 0: none;
+    :class:`~precondrl.agents.metric_gnn.GoalMetricGNN`'s ``move_head``)."""
     iterations: int = 24
     """Propagation steps per forward (>= 1): shared-layer applications of ``mpnn`` (its receptive field in
     hops), Bellman backups of ``vin`` (it stops earlier at the exact fixed point), message-passing rounds of
@@ -159,6 +162,9 @@ class GNNHERConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise GNNConfigError(f"{name} must be a positive int, got {v!r}")
+        if not isinstance(self.move_head, int) or self.move_head < 0 or (self.move_head and (self.arch != "metric" or self.refine)):
+            raise GNNConfigError(f"move_head must be an int >= 0, and > 0 only with arch='metric' and refine=0; got "
+                                 f"move_head={self.move_head!r} (arch={self.arch!r}, refine={self.refine!r})")
         if not 0.0 <= self.her_ratio <= 1.0:
             raise GNNConfigError(f"her_ratio must be in [0, 1], got {self.her_ratio!r}")
         if not (0.0 <= self.eps_end <= 1.0 and 0.0 <= self.eps_start <= 1.0 and 0.0 < self.eps_fraction <= 1.0):

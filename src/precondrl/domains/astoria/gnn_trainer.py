@@ -173,7 +173,7 @@ class GNNHERTrainer:
         if c.arch == "metric":
             if c.refine:
                 return GoalRefinedMetricGNN(c.hidden, c.iterations, c.embed, c.refine, c.lap_pe)
-            return GoalMetricGNN(c.hidden, c.iterations, c.embed, c.lap_pe)
+            return GoalMetricGNN(c.hidden, c.iterations, c.embed, c.lap_pe, c.move_head)
         return GoalGNN(c.hidden, c.iterations, c.grad_iterations)
 
     def _make_envs(self) -> list[Any]:
