@@ -182,7 +182,11 @@ class GoalMetricGNN(GoalValueNet):
         return self._metric_values(graph, g, self._node_states(graph))
 
     def q_values(self, graph: GraphTensors, goals: Any, values: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B, N, D)`` Q of every move, with the per-move correction when ``move_head`` (else the afterstate form)."""
+        """``(B, N, D)`` Q of every move; invalid slots ``-inf``.
+
+        With ``move_head``, the afterstate form plus the per-move correction; given ``values`` (precomputed
+        ``V``), the afterstate form of those values alone.
+        """
         if not self.move_head or values is not None:
             return super().q_values(graph, goals, values)
         g = graph.check_goals(goals)
