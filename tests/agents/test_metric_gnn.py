@@ -27,6 +27,13 @@ def _trained_like(model: GoalMetricGNN) -> GoalMetricGNN:
     return model
 
 
+def _base_of(model: GoalMetricGNN, extra: str) -> GoalMetricGNN:
+    """A plain GoalMetricGNN of ``model``'s sizes holding its weights, less those whose names start with ``extra``."""
+    base = GoalMetricGNN(hidden=model.hidden, iterations=model.iterations, embed=model.embed)
+    base.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith(extra)})
+    return base
+
+
 class _Recording:
     """A GraphTensors stand-in that records which attributes the model reads."""
 
@@ -76,8 +83,7 @@ def test_laplacian_positional_encodings_are_the_graphs_smoothest_eigenvectors_an
 def test_the_move_head_starts_at_the_quasimetrics_q_and_learns(zone7_graph):
     torch.manual_seed(3)
     headed = _trained_like(GoalMetricGNN(hidden=8, iterations=2, embed=4, move_head=6))
-    plain = GoalMetricGNN(hidden=8, iterations=2, embed=4)
-    plain.load_state_dict({k: v for k, v in headed.state_dict().items() if not k.startswith("head.")})
+    plain = _base_of(headed, "head.")
     rec = _Recording(zone7_graph)
     q = headed.q_values(rec, [0, 3])  # type: ignore[arg-type]
     assert "line_units" not in rec.read and "pos_km" not in rec.read
@@ -112,8 +118,7 @@ def test_the_move_head_starts_at_the_quasimetrics_q_and_learns(zone7_graph):
 def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_learns(zone7_graph):
     torch.manual_seed(5)
     refined = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=3)
-    base = GoalMetricGNN(hidden=8, iterations=2, embed=4)
-    base.load_state_dict({k: v for k, v in refined.state_dict().items() if not k.startswith("z_")})
+    base = _base_of(refined, "z_")
     rec = _Recording(zone7_graph)
     v = refined.node_values(rec, [0, 3])  # type: ignore[arg-type]
     assert "line_units" not in rec.read and "pos_km" not in rec.read

@@ -156,6 +156,9 @@ def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
                  "--set", 'graph="astoria-zone7"', "learning_starts=500", "log_every=500"]) == 0
     session = json.loads((run / "meta.json").read_text())["sessions"][0]
     assert session["env_steps"] >= 1500 and session["env_steps"] < 1500 + 16  # the trained steps, counted once
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "20", "--env-set", "graph=astoria"]) == 2  # its protocol takes none
+    assert "no --env-set" in capsys.readouterr().err and not list(run.glob("eval_*.json"))
     assert main(["eval", str(run), "--episodes", "20"]) == 0
     assert {p.name for p in run.glob("eval_*.json")} == {"eval_se.json", "eval_greedy.json", "eval_dijkstra.json"}
     capsys.readouterr()

@@ -395,19 +395,22 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     ``"sv_block"`` is the verifier without auto-firing (blocking only). ``env_config`` overrides
     domain options of the run's own (``--env-set``) for this evaluation only, e.g. the BN grounding
     a baseline's weights are verified under; the eval file records the options it ran with
-    (``env_config``).
+    (``env_config``). A domain with its own evaluation protocol (the taxi) takes none.
 
     Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory (the taxi:
     ``eval_<row>.json`` of its row and of the reference rows, by the domain's own evaluation).
 
     Raises:
         UnknownPlacementError: ``placement`` is no evaluation row (:data:`~precondrl.experiments.registry.EVAL_ROWS`).
-        PrecondError: the run cannot be evaluated as ``placement``.
+        PrecondError: the run cannot be evaluated as ``placement``, or ``env_config`` is bad or not taken.
     """
     run = Path(run_dir)
     config = RunConfig.from_json(run)
     dom = get_domain(config.env_id)
     if env_config:
+        if dom.evaluate is not None:
+            raise PrecondError(f"{config.env_id} evaluates its runs by its own protocol, which takes no --env-set "
+                               f"options (got {sorted(env_config)}); evaluate without them")
         merged = {**(config.env_config or {}), **env_config}
         _check_env_options(dom, merged)  # before anything runs
         config = dataclasses.replace(config, env_config=merged)
