@@ -1,0 +1,15 @@
+"""supervised_probe.py with the coarse_refine.py prototype as the net: python probe_coarse.py STEPS K=V,K=V,..."""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import coarse_refine  # noqa: E402
+import supervised_probe  # noqa: E402
+
+from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer  # noqa: E402
+
+kw = {k: int(v) for k, v in (kv.split("=") for kv in sys.argv[2].split(","))}
+GNNHERTrainer._make_model = lambda self: coarse_refine.CoarseRefined(**kw)
+print(json.dumps(supervised_probe.main(int(sys.argv[1]), {"arch": "metric", "goals_per_batch": 16}), indent=1))
