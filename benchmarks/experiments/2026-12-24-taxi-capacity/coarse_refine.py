@@ -68,31 +68,14 @@ class CoarseRefined(GoalRefinedMetricGNN):
                                              torch.as_tensor(feat), torch.as_tensor(assign))
         return hit
 
-    def _fine_round(self, z, e, deg, flat, b, n):
-        h = self.hidden
-        ac = self.z_nodes(z)
-        near = ac[..., :h].index_select(1, flat).view(b, n, -1, h)
-        m = torch.relu(near + ac[..., None, h:] + e)
-        return self.z_norm(z + self.z_upd(torch.cat([z, m.amax(dim=2), m.sum(dim=2) / deg], dim=-1)))
-
     def node_values(self, graph, goals):
         g = graph.check_goals(goals)
         self.forward_count += g.numel()
-        h_nodes = self._node_states(graph)
-        v0 = self._metric_values(graph, g, h_nodes)
-        b, n, h = g.numel(), graph.n_nodes, self.hidden
-        scale = graph.span_km / graph.km_per_unit
-        at_goal = torch.zeros(b, n)
-        at_goal[torch.arange(b), g] = 1.0
-        z = torch.relu(self.z_enc(torch.stack([v0 / scale, at_goal], dim=-1)) + self.z_h(h_nodes)[None])
-        residual = (-graph.cost[None] + v0[:, graph.nbr] - v0[..., None]).clamp(-5.0, 5.0)
-        feat = torch.cat([self._edge_features(graph)[None].expand(b, -1, -1, -1), residual[..., None]], dim=-1)
-        e = self.z_edge(feat) + (~graph.mask)[None, ..., None].float() * -1e4
-        deg = graph.mask.sum(dim=1).clamp(min=1)[None, :, None].float()
-        flat = graph.nbr.reshape(-1)
+        v0, at_goal, z, e, deg = self._refine_start(graph, g)
+        b, h = g.numel(), self.hidden
         half = self.refine // 2
         for _ in range(half):
-            z = self._fine_round(z, e, deg, flat, b, n)
+            z = self._refine_round(graph, z, e, deg)
         lab, cn, cm, cfeat, assign = self._cgraph(graph)
         zc = assign @ z  # (B, K, H) mean over members
         ce = self.c_edge(cfeat) + (~cm)[..., None].float() * -1e4
@@ -105,6 +88,6 @@ class CoarseRefined(GoalRefinedMetricGNN):
             zc = self.c_norm(zc + self.c_upd(torch.cat([zc, m.amax(dim=2), m.sum(dim=2) / cdeg], dim=-1)))
         z = z + self.c_down(zc)[:, lab]
         for _ in range(self.refine - half):
-            z = self._fine_round(z, e, deg, flat, b, n)
+            z = self._refine_round(graph, z, e, deg)
         v = v0 - self.z_out(z).squeeze(-1)
-        return v.masked_fill(at_goal.bool(), 0.0)
+        return v.masked_fill(at_goal, 0.0)

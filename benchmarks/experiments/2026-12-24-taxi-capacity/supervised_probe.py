@@ -10,8 +10,8 @@ Usage: python supervised_probe.py STEPS KEY=VALUE ...   (GNNHERConfig fields, e.
 import json
 import sys
 import time
+from pathlib import Path
 
-import networkx as nx
 import numpy as np
 import torch
 from torch import nn
@@ -19,37 +19,8 @@ from torch import nn
 from precondrl.domains.astoria.gnn_config import GNNHERConfig
 from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 
-
-def _dist_to(g, goals):
-    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
-    rev = nx.DiGraph()
-    for u in range(g.n_nodes):
-        for k in np.flatnonzero(mask[u]):
-            rev.add_edge(int(nbr[u, k]), u, w=float(cost[u, k]))
-    out = np.full((len(goals), g.n_nodes), np.inf)
-    for i, goal in enumerate(goals):
-        for u, d in nx.single_source_dijkstra_path_length(rev, int(goal), weight="w").items():
-            out[i, u] = d
-    return out
-
-
-def _score(model, g, goals, dist):
-    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
-    n = g.n_nodes
-    with torch.no_grad():
-        q = model.q_values(g, torch.as_tensor(goals)).numpy()
-    on_path, reach = [], []
-    for i, goal in enumerate(goals):
-        best = np.where(mask, q[i], -np.inf).argmax(1)
-        nxt = nbr[np.arange(n), best]
-        others = np.arange(n) != goal
-        on_path.append(float(np.mean((dist[i][nxt] + cost[np.arange(n), best] <= dist[i] + 1e-4)[others])))
-        cur = np.arange(n)
-        for _ in range(200):
-            cur = np.where(cur == goal, goal, nxt[cur])
-        reach.append(float(np.mean((cur == goal)[others])))
-    return {"greedy_move_on_a_shortest_path": round(float(np.mean(on_path)), 4),
-            "greedy_leg_reaches_goal": round(float(np.mean(reach)), 4)}
+sys.path.insert(0, str(Path(__file__).parents[1] / "2026-12-24-taxi-lap-pe"))
+from greedy_reach import distances_to, greedy_scores  # noqa: E402
 
 
 def main(steps: int, options: dict) -> dict:
@@ -59,7 +30,7 @@ def main(steps: int, options: dict) -> dict:
     index = {node: i for i, node in enumerate(net.nodes)}
     train = np.array(sorted(index[v] for v in tr.split.train))
     held = np.array(sorted(index[v] for v in tr.split.held_out))
-    d_train = _dist_to(g, train)  # (T, N), cost units
+    d_train = distances_to(g, train)  # (T, N), cost units
     nbr, mask, cost = g.nbr, g.mask, g.cost
     q_star = -cost[None] - torch.as_tensor(d_train, dtype=torch.float32)[:, nbr]  # (T, N, D)
     rng = np.random.default_rng(0)
@@ -78,8 +49,7 @@ def main(steps: int, options: dict) -> dict:
     goals_h = rng.choice(held, min(100, held.size), replace=False)
     goals_t = rng.choice(train, 100, replace=False)
     return {"options": options, "steps": steps, "final_loss": round(float(loss.detach()), 4), "wall_s": round(time.time() - t0, 1),
-            "held_out_goals": _score(model, g, goals_h, _dist_to(g, goals_h)),
-            "training_goals": _score(model, g, goals_t, _dist_to(g, goals_t))}
+            "held_out_goals": greedy_scores(model, g, goals_h), "training_goals": greedy_scores(model, g, goals_t)}
 
 
 if __name__ == "__main__":

@@ -19,40 +19,52 @@ from precondrl.domains.astoria.gnn_config import GNNHERConfig
 from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 
 
+def distances_to(g, goals) -> np.ndarray:
+    """(G, N) shortest route lengths (cost units) from every node to each goal; inf where none."""
+    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
+    rev = nx.DiGraph()
+    for u in range(g.n_nodes):
+        for k in np.flatnonzero(mask[u]):
+            rev.add_edge(int(nbr[u, k]), u, w=float(cost[u, k]))
+    out = np.full((len(goals), g.n_nodes), np.inf)
+    for i, goal in enumerate(goals):
+        for u, d in nx.single_source_dijkstra_path_length(rev, int(goal), weight="w").items():
+            out[i, u] = d
+    return out
+
+
+def greedy_scores(model, g, goals) -> dict[str, float]:
+    """The share of nodes whose greedy move is on a shortest path, and of starts whose greedy walk reaches the goal."""
+    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
+    n, dist = g.n_nodes, distances_to(g, goals)
+    with torch.no_grad():
+        q = model.q_values(g, torch.as_tensor(goals)).numpy()
+    on_path, reach = [], []
+    for i, goal in enumerate(goals):
+        best = np.where(mask, q[i], -np.inf).argmax(1)
+        nxt = nbr[np.arange(n), best]
+        others = np.arange(n) != goal
+        on_path.append(float(np.mean((dist[i][nxt] + cost[np.arange(n), best] <= dist[i] + 1e-4)[others])))
+        cur = np.arange(n)
+        for _ in range(200):  # every start walks at once; the goal is absorbing
+            cur = np.where(cur == goal, goal, nxt[cur])
+        reach.append(float(np.mean((cur == goal)[others])))
+    return {"greedy_move_on_a_shortest_path": round(float(np.mean(on_path)), 4),
+            "greedy_leg_reaches_goal": round(float(np.mean(reach)), 4)}
+
+
 def main(run: Path, n_goals: int) -> dict[str, dict[str, float]]:
     torch.set_num_threads(1)
     cfg = json.loads((run / "agent" / "config.json").read_text())
     tr = GNNHERTrainer(GNNHERConfig(**cfg), run_dir=run / "agent", resume=True)
-    g, net = tr.graph, tr.network
-    index = {node: i for i, node in enumerate(net.nodes)}
+    index = {node: i for i, node in enumerate(tr.network.nodes)}
     held = np.array(sorted(index[n] for n in tr.split.held_out))
     train = np.array(sorted(index[n] for n in tr.split.train))
-    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
-    n = g.n_nodes
-    rev = nx.DiGraph()
-    for u in range(n):
-        for k in np.flatnonzero(mask[u]):
-            rev.add_edge(int(nbr[u, k]), u, w=float(cost[u, k]))
     rng = np.random.default_rng(0)
     out = {}
     for name, pool in (("held_out_goals", held), ("training_goals", train)):
         goals = rng.choice(pool, min(n_goals, pool.size), replace=False)
-        with torch.no_grad():
-            q = tr.model.q_values(g, torch.as_tensor(goals)).numpy()
-        on_path, reach = [], []
-        for i, goal in enumerate(goals):
-            d = nx.single_source_dijkstra_path_length(rev, int(goal), weight="w")
-            dist = np.array([d.get(u, np.inf) for u in range(n)])
-            best = np.where(mask, q[i], -np.inf).argmax(1)
-            nxt = nbr[np.arange(n), best]
-            others = np.arange(n) != goal
-            on_path.append(float(np.mean((dist[nxt] + cost[np.arange(n), best] <= dist + 1e-4)[others])))
-            cur = np.arange(n)
-            for _ in range(200):  # every start walks at once; the goal is absorbing
-                cur = np.where(cur == goal, goal, nxt[cur])
-            reach.append(float(np.mean((cur == goal)[others])))
-        out[name] = {"goals": int(goals.size), "greedy_move_on_a_shortest_path": round(float(np.mean(on_path)), 4),
-                     "greedy_leg_reaches_goal": round(float(np.mean(reach)), 4)}
+        out[name] = {"goals": int(goals.size), **greedy_scores(tr.model, tr.graph, goals)}
     return out
 
 

@@ -267,9 +267,17 @@ class GoalRefinedMetricGNN(GoalMetricGNN):
         """``(B, N)`` refined values in cost units (exactly 0 at the goal)."""
         g = graph.check_goals(goals)
         self.forward_count += g.numel()
+        v0, at_goal, z, e, deg = self._refine_start(graph, g)
+        for _ in range(self.refine):
+            z = self._refine_round(graph, z, e, deg)
+        v = v0 - self.z_out(z).squeeze(-1)
+        return v.masked_fill(at_goal, 0.0)
+
+    def _refine_start(self, graph: GraphTensors, g: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The base values ``v0`` (B, N), the goal indicator, the initial states ``z`` and the rounds' move terms."""
         h_nodes = self._node_states(graph)
         v0 = self._metric_values(graph, g, h_nodes)  # (B, N)
-        b, n, h = g.numel(), graph.n_nodes, self.hidden
+        b, n = g.numel(), graph.n_nodes
         scale = graph.span_km / graph.km_per_unit
         at_goal = torch.zeros(b, n)
         at_goal[torch.arange(b), g] = 1.0
@@ -278,11 +286,12 @@ class GoalRefinedMetricGNN(GoalMetricGNN):
         feat = torch.cat([self._edge_features(graph)[None].expand(b, -1, -1, -1), residual[..., None]], dim=-1)
         e = self.z_edge(feat) + (~graph.mask)[None, ..., None].float() * -1e4
         deg = graph.mask.sum(dim=1).clamp(min=1)[None, :, None].float()
-        flat = graph.nbr.reshape(-1)
-        for _ in range(self.refine):
-            ac = self.z_nodes(z)
-            near = ac[..., :h].index_select(1, flat).view(b, n, -1, h)  # (B, N, D, H): each move's end node
-            m = torch.relu(near + ac[..., None, h:] + e)
-            z = self.z_norm(z + self.z_upd(torch.cat([z, m.amax(dim=2), m.sum(dim=2) / deg], dim=-1)))
-        v = v0 - self.z_out(z).squeeze(-1)
-        return v.masked_fill(at_goal.bool(), 0.0)
+        return v0, at_goal.bool(), z, e, deg
+
+    def _refine_round(self, graph: GraphTensors, z: torch.Tensor, e: torch.Tensor, deg: torch.Tensor) -> torch.Tensor:
+        """One goal-conditioned round: messages from each node's out-neighbours, max and mean, residual update."""
+        b, n, h = z.shape
+        ac = self.z_nodes(z)
+        near = ac[..., :h].index_select(1, graph.nbr.reshape(-1)).view(b, n, -1, h)  # (B, N, D, H): each move's end node
+        m = torch.relu(near + ac[..., None, h:] + e)
+        return self.z_norm(z + self.z_upd(torch.cat([z, m.amax(dim=2), m.sum(dim=2) / deg], dim=-1)))
