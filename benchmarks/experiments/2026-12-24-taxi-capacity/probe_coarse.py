@@ -1,4 +1,4 @@
-"""supervised_probe.py with the coarse_refine.py prototype as the net: python probe_coarse.py STEPS K=V,K=V,..."""
+"""supervised_probe.py with the coarse_refine.py prototype as the net: python probe_coarse.py STEPS K=V,K=V,... [GOALS_PER_BATCH]"""
 
 import json
 import sys
@@ -12,4 +12,5 @@ from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer  # noqa: E402
 
 kw = {k: int(v) for k, v in (kv.split("=") for kv in sys.argv[2].split(","))}
 GNNHERTrainer._make_model = lambda self: coarse_refine.CoarseRefined(**kw)
-print(json.dumps(supervised_probe.main(int(sys.argv[1]), {"arch": "metric", "goals_per_batch": 16}), indent=1))
+goals = int(sys.argv[3]) if len(sys.argv) > 3 else 16
+print(json.dumps(supervised_probe.main(int(sys.argv[1]), {"arch": "metric", "goals_per_batch": goals}), indent=1))
