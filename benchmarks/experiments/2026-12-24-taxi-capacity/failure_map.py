@@ -16,23 +16,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from precondrl.domains.astoria.gnn_config import GNNHERConfig
-from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
-
 sys.path.insert(0, str(Path(__file__).parents[1] / "2026-12-24-taxi-lap-pe"))
-from greedy_reach import distances_to  # noqa: E402
+from greedy_reach import distances_to, greedy_walk, load_run  # noqa: E402
 
 BINS = (0, 8, 16, 24, 32, 48, 1000)  # moves to the goal: (0, 8], (8, 16], ...
 
 
-def moves_to(g, goal: int) -> np.ndarray:
-    """(N,) the fewest moves from every node to ``goal`` (a breadth-first search on the reversed moves)."""
-    nbr, mask = g.nbr.numpy(), g.mask.numpy()
-    into: list[list[int]] = [[] for _ in range(g.n_nodes)]
-    for u in range(g.n_nodes):
-        for k in np.flatnonzero(mask[u]):
-            into[int(nbr[u, k])].append(u)
-    hops = np.full(g.n_nodes, -1)
+def moves_to(into: list[list[int]], goal: int) -> np.ndarray:
+    """(N,) the fewest moves from every node to ``goal`` (a breadth-first search on the reversed moves ``into``)."""
+    hops = np.full(len(into), -1)
     hops[goal], frontier = 0, [goal]
     while frontier:
         nxt = []
@@ -49,6 +41,10 @@ def failure_map(model, g, goals) -> dict:
     """The shares and value errors above for ``goals``."""
     nbr, mask = g.nbr.numpy(), g.mask.numpy()
     n = g.n_nodes
+    into: list[list[int]] = [[] for _ in range(n)]  # the sources of the moves into each node
+    for u in range(n):
+        for k in np.flatnonzero(mask[u]):
+            into[int(nbr[u, k])].append(u)
     dist = distances_to(g, goals)
     with torch.no_grad():
         q = model.q_values(g, torch.as_tensor(goals)).numpy()
@@ -56,12 +52,8 @@ def failure_map(model, g, goals) -> dict:
     reached = {b: [0, 0] for b in BINS[1:]}
     trap_hops, trap_err, all_err = [], [], []
     for i, goal in enumerate(goals):
-        hops = moves_to(g, int(goal))
-        best = np.where(mask, q[i], -np.inf).argmax(1)
-        nxt = nbr[np.arange(n), best]
-        cur = np.arange(n)
-        for _ in range(200):
-            cur = np.where(cur == goal, goal, nxt[cur])
+        hops = moves_to(into, int(goal))
+        _, nxt, cur = greedy_walk(g, q[i], int(goal))
         ok = np.isfinite(dist[i]) & (np.arange(n) != goal)
         for lo, hi in zip(BINS[:-1], BINS[1:], strict=False):
             sel = ok & (hops > lo) & (hops <= hi)
@@ -97,11 +89,7 @@ def failure_map(model, g, goals) -> dict:
 
 
 def main(run: Path, n_goals: int) -> dict:
-    torch.set_num_threads(1)
-    cfg = json.loads((run / "agent" / "config.json").read_text())
-    tr = GNNHERTrainer(GNNHERConfig(**cfg), run_dir=run / "agent", resume=True)
-    index = {node: i for i, node in enumerate(tr.network.nodes)}
-    held = np.array(sorted(index[v] for v in tr.split.held_out))
+    tr, held, _ = load_run(run)
     goals = np.random.default_rng(0).choice(held, min(n_goals, held.size), replace=False)
     return {"run": str(run), "env_steps": tr.env_steps, **failure_map(tr.model, tr.graph, goals)}
 

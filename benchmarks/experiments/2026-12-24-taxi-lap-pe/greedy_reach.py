@@ -33,33 +33,47 @@ def distances_to(g, goals) -> np.ndarray:
     return out
 
 
+def greedy_walk(g, q_goal: np.ndarray, goal: int, moves: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Greedy moves on one goal's Q table ``(N, D)``: each node's best slot, its next node, and where every start
+    ends after ``moves`` greedy moves (all starts walk at once; the goal is absorbing)."""
+    nbr, mask = g.nbr.numpy(), g.mask.numpy()
+    best = np.where(mask, q_goal, -np.inf).argmax(1)
+    nxt = nbr[np.arange(g.n_nodes), best]
+    cur = np.arange(g.n_nodes)
+    for _ in range(moves):
+        cur = np.where(cur == goal, goal, nxt[cur])
+    return best, nxt, cur
+
+
 def greedy_scores(model, g, goals) -> dict[str, float]:
     """The share of nodes whose greedy move is on a shortest path, and of starts whose greedy walk reaches the goal."""
-    nbr, mask, cost = g.nbr.numpy(), g.mask.numpy(), g.cost.numpy()
+    cost = g.cost.numpy()
     n, dist = g.n_nodes, distances_to(g, goals)
     with torch.no_grad():
         q = model.q_values(g, torch.as_tensor(goals)).numpy()
     on_path, reach = [], []
     for i, goal in enumerate(goals):
-        best = np.where(mask, q[i], -np.inf).argmax(1)
-        nxt = nbr[np.arange(n), best]
+        best, nxt, cur = greedy_walk(g, q[i], int(goal))
         others = np.arange(n) != goal
         on_path.append(float(np.mean((dist[i][nxt] + cost[np.arange(n), best] <= dist[i] + 1e-4)[others])))
-        cur = np.arange(n)
-        for _ in range(200):  # every start walks at once; the goal is absorbing
-            cur = np.where(cur == goal, goal, nxt[cur])
         reach.append(float(np.mean((cur == goal)[others])))
     return {"greedy_move_on_a_shortest_path": round(float(np.mean(on_path)), 4),
             "greedy_leg_reaches_goal": round(float(np.mean(reach)), 4)}
 
 
-def main(run: Path, n_goals: int) -> dict[str, dict[str, float]]:
+def load_run(run: Path) -> tuple[GNNHERTrainer, np.ndarray, np.ndarray]:
+    """A taxi run's trainer at its last checkpoint, with the held-out and training endpoints as node indices."""
     torch.set_num_threads(1)
     cfg = json.loads((run / "agent" / "config.json").read_text())
     tr = GNNHERTrainer(GNNHERConfig(**cfg), run_dir=run / "agent", resume=True)
     index = {node: i for i, node in enumerate(tr.network.nodes)}
     held = np.array(sorted(index[n] for n in tr.split.held_out))
     train = np.array(sorted(index[n] for n in tr.split.train))
+    return tr, held, train
+
+
+def main(run: Path, n_goals: int) -> dict[str, dict[str, float]]:
+    tr, held, train = load_run(run)
     rng = np.random.default_rng(0)
     out = {}
     for name, pool in (("held_out_goals", held), ("training_goals", train)):
