@@ -155,3 +155,34 @@ def test_figure_3a_puts_the_variants_in_a_second_panel_with_references_flat(tmp_
     plot_curves(FETCH, {k: v for k, v in curves.items() if k != "se_targets"}, tmp_path / "one.png", references=levels)
     assert len(closed[0].axes) == 1
     assert any(ln.get_label().startswith("P-controller") for ln in closed[0].axes[0].get_lines())
+
+
+def test_rows_say_which_bn_grounding_they_ran_with_and_warn_when_the_paper_rows_differ(tmp_path, capsys):
+    zone = {"tau_reach": 0.03, "window": 15}
+    for s in (0, 1):
+        _eval(tmp_path, FETCH, f"baseline-s{s}", "baseline", s, 0.9, config={"env_config": None})
+        _eval(tmp_path, FETCH, f"baseline-s{s}", "sv", s, 0.9, config={"env_config": None})  # an older file: its run's
+        _eval(tmp_path, FETCH, f"se-s{s}", "se", s, 0.95, config={"env_config": zone}, env_config=zone)
+    _eval(tmp_path, FETCH, "sl-s0", "sl", 0, 0.9, config={"env_config": zone}, env_config=zone)
+    _eval(tmp_path, FETCH, "sl-s1", "sl", 1, 0.9, config={"env_config": None}, env_config=None)
+    rows, lines = _table(tmp_path, FETCH, capsys)
+    by = {r["method"]: r for r in rows}
+    assert by["baseline"]["env_config"] == {} and by["sv"]["env_config"] == {}
+    assert by["se"]["env_config"] == {"tau_reach": 0.03, "window": 15}
+    assert by["sl"]["env_config"] is None and by["sl"]["env_config_runs"] == [zone, {}]
+    assert "Domain options (the BN's grounding): SE: tau_reach=0.03 window=15." in lines
+    assert any(line.startswith("Domain options") and "SL: differs between its seeds" in line for line in lines)
+    assert lines[-1].startswith("Warning: the paper's SV, SE and SL rows were not evaluated with one BN")
+
+    for s in (0, 1):  # SV evaluated with SE's zone, SL retrained with it: one BN, no warning
+        _eval(tmp_path, FETCH, f"baseline-s{s}", "sv", s, 0.9, config={"env_config": None}, env_config=zone)
+        _eval(tmp_path, FETCH, f"sl-s{s}", "sl", s, 0.9, config={"env_config": zone}, env_config=zone)
+    rows, lines = _table(tmp_path, FETCH, capsys)
+    assert not any(line.startswith("Warning") for line in lines)
+    assert "Domain options (the BN's grounding): SV, SE, SL: tau_reach=0.03 window=15." in lines
+
+
+def test_a_table_of_default_options_has_no_grounding_notes(tmp_path, capsys):
+    _eval(tmp_path, FETCH, "se-s0", "se", 0, 0.95, config={"env_config": None})
+    rows, lines = _table(tmp_path, FETCH, capsys)
+    assert rows[0]["env_config"] == {} and not any(line.startswith(("Domain options", "Warning")) for line in lines)

@@ -113,13 +113,38 @@ def _setting_methods(rows: list[dict[str, Any]], setting: str, paper: dict[str, 
     return methods
 
 
+def _options_text(opts: dict[str, Any] | None) -> str:
+    if opts is None:
+        return "differs between its seeds (see env_config_runs in --json)"
+    return " ".join(f"{k}={v}" for k, v in opts.items()) if opts else "the domain's defaults"
+
+
+def _options_notes(env_id: str, rows: list[dict[str, Any]]) -> list[str]:
+    """Footnotes on the domain options (the BN's grounding) the rows ran with, where any row left the defaults.
+
+    A warning line says when the paper's BN rows (SV, SE, SL) were not all evaluated with one BN.
+    """
+    if all(r.get("env_config", {}) == {} for r in rows):
+        return []
+    groups: dict[str, list[str]] = {}
+    for r in rows:
+        groups.setdefault(_options_text(r.get("env_config", {})), []).append(_label(env_id, r["method"]).split(":")[0])
+    lines = [f"Domain options (the BN's grounding): {', '.join(ms)}: {text}." for text, ms in groups.items()]
+    bn_rows = {_options_text(r.get("env_config", {})) for r in rows
+               if r.get("setting") == "paper" and r["method"] in ("sv", "se", "sl")}
+    if len(bn_rows) > 1:
+        lines.append("Warning: the paper's SV, SE and SL rows were not evaluated with one BN: compare them with care.")
+    return lines
+
+
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds).
 
     Rows are grouped under one heading each: the paper's setups (with a "(no result yet)" line
     for a paper row we have no result of), then the variants, then the references. Fetch adds the
     success at the paper's 0.02 m (``2cm (%)``, "-" for an evaluation that did not record it), the
-    taxi the routing policy and the paper's route metrics.
+    taxi the routing policy and the paper's route metrics. Where a row ran with other domain
+    options than the defaults (the BN's grounding), footnotes say which rows ran with which.
     """
     dom = get_domain(env_id)
     paper = dom.paper
@@ -146,4 +171,4 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     if cols.fetch and rows:
         lines.append("Success (%): the env's is_success (cube within 0.05 m of the goal at the last step); 2cm (%): "
                      "within 0.02 m, the paper's threshold ('-': the evaluation did not record the final distance).")
-    return "\n".join(lines)
+    return "\n".join(lines + _options_notes(env_id, rows))

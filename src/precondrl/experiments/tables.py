@@ -149,8 +149,20 @@ def _evaluations(env_id: str, results_dir: str | Path) -> dict[str, dict[int, di
             r = json.loads(p.read_text())
             if r.get("env_id") != env_id:
                 continue
-            per[eval_method(env_id, r, p, configs)][int(r["seed"])] = r
+            method = eval_method(env_id, r, p, configs)
+            if "env_config" not in r:  # an evaluation written before it recorded its options ran with its run's
+                r["env_config"] = (_read_config(p.parent, configs) or {}).get("env_config")
+            per[method][int(r["seed"])] = r
     return per
+
+
+def _row_env_config(res: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The domain options (e.g. Fetch's grasp zone) every seed of a row was evaluated with; None if they differ.
+
+    ``{}`` is the domain's defaults.
+    """
+    opts = [dict(sorted((r.get("env_config") or {}).items())) for r in res]
+    return opts[0] if all(o == opts[0] for o in opts) else None
 
 
 def _success_2cm(r: dict[str, Any]) -> float | None:
@@ -176,6 +188,11 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
     success; ``iqm``, ``ci_low`` and ``ci_high`` are their interquartile mean and its stratified
     bootstrap interval over runs (rliable, :mod:`precondrl.experiments.stats`; ``n_seeds`` runs,
     seeded by ``seed``, ``reps`` replications: the same files give the same interval).
+
+    ``env_config`` is the domain options (the BN's grounding, e.g. Fetch's grasp zone) the row's
+    evaluations ran with, ``{}`` for the domain's defaults and None where its seeds differ
+    (``env_config_runs`` lists each seed's); an evaluation file that does not record them ran with
+    its run's ``config.json`` ``env_config``.
 
     Fetch rows add ``success_2cm`` (mean over seeds of the share of episodes whose final cube-goal
     distance is below 0.02 m, the paper's threshold, beside ``success_mean`` at the env's 0.05 m;
@@ -211,6 +228,8 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
             "seeds": list(by_seed), "success_runs": succ.tolist(),
             "episodes_per_seed": int(np.mean([r["episodes"] for r in res])),
             "illegal_firings": int(sum(r["trace_counts"].get("illegal", 0) for r in res)),
+            "env_config": _row_env_config(res),
+            "env_config_runs": [r.get("env_config") or {} for r in res],
         })
         if "success_2cm" in dom.table_columns:  # Fetch: the paper's 2 cm success beside the env's 5 cm
             two = [_success_2cm(r) for r in res]
