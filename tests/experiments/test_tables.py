@@ -45,6 +45,22 @@ def test_curves_speedup_and_fetch_table(tmp_path, capsys):
     assert (tmp_path / "c.png").stat().st_size > 1000
 
 
+def test_speedups_per_seed_pair_each_seed_with_the_baselines_same_seed(tmp_path, capsys):
+    _run(tmp_path, "baseline-s0", "baseline", 0, [0.0, 0.2, 0.5, 0.8, 1.0])
+    _run(tmp_path, "baseline-s1", "baseline", 1, [0.0, 0.0, 0.8, 1.0, 1.0])
+    _run(tmp_path, "se-s0", "se", 0, [0.1, 0.9, 1.0, 1.0, 1.0])
+    _run(tmp_path, "se-s1", "se", 1, [0.0, 0.0, 0.0, 0.0, 0.3])  # never at the threshold
+    _run(tmp_path, "se-s2", "se", 2, [0.9, 1.0, 1.0, 1.0, 1.0])  # no baseline of seed 2
+    sp = speedups(collect_curves(ENV, tmp_path))
+    assert sp["se"]["threshold"] == 0.8  # 80 % of the baseline's mean final success (1.0)
+    assert sp["se"]["speedup_runs"] == [{"seed": 0, "steps_to_80pct": 20_000, "speedup": 2.0},
+                                        {"seed": 1, "steps_to_80pct": None, "speedup": None},
+                                        {"seed": 2, "steps_to_80pct": 10_000, "speedup": None}]
+    assert [r["speedup"] for r in sp["baseline"]["speedup_runs"]] == [1.0, 1.0]
+    assert main(["table", ENV, "--results", str(tmp_path)]) == 0
+    assert "SE: s0 2.00, s1 -, s2 -." in capsys.readouterr().out
+
+
 def test_plot_without_results_is_an_error(tmp_path, capsys):
     assert main(["plot", ENV, "--results", str(tmp_path)]) == 2
     assert "no learning curves" in capsys.readouterr().err

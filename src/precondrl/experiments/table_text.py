@@ -137,6 +137,20 @@ def _options_notes(env_id: str, rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _speedup_notes(env_id: str, rows: list[dict[str, Any]]) -> list[str]:
+    """One footnote with each seed's speed-up against the baseline run of the same seed, where the rows have them."""
+    parts = []
+    for r in rows:
+        runs = r.get("speedup_runs") or []
+        if r["method"] != "baseline" and runs:
+            seeds = ", ".join(f"s{x['seed']} {_num(x['speedup'], '.2f')}" for x in runs)
+            parts.append(f"{_label(env_id, r['method']).split(':')[0]}: {seeds}")
+    if not parts:
+        return []
+    return ["Speed-up per seed (the baseline run of the same seed / the method's env steps to the same 80 % "
+            "threshold; '-': one of the two never reached it): " + "; ".join(parts) + "."]
+
+
 def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     """Our rows beside the paper's, as a plain-text table (IQM [95 % CI] over the row's seeds).
 
@@ -171,4 +185,4 @@ def format_table(env_id: str, rows: list[dict[str, Any]]) -> str:
     if cols.fetch and rows:
         lines.append("Success (%): the env's is_success (cube within 0.05 m of the goal at the last step); 2cm (%): "
                      "within 0.02 m, the paper's threshold ('-': the evaluation did not record the final distance).")
-    return "\n".join(lines + _options_notes(env_id, rows))
+    return "\n".join(lines + _speedup_notes(env_id, rows) + _options_notes(env_id, rows))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -239,7 +239,7 @@ def collect_rows(env_id: str, results_dir: str | Path = "benchmarks/results", *,
             rows[-1]["policy"] = _policy(method)
         if speed:
             rows[-1].update({k: speed.get(method, {}).get(k) for k in (
-                "steps_to_80pct", "speedup", "steps_to_level", "speedup_level", "speedup_level_bound")})
+                "steps_to_80pct", "speedup", "steps_to_level", "speedup_level", "speedup_level_bound", "speedup_runs")})
         for k in ROUTE_KEYS:  # taxi routing: route quality beside success
             if all(k in r for r in res):
                 rows[-1][k] = float(np.nanmean([np.nan if r[k] is None else r[k] for r in res]))
@@ -275,37 +275,49 @@ def collect_run_curves(env_id: str, results_dir: str | Path = "benchmarks/result
     out. Runs are in path order; a run's method is :func:`run_method` (a taxi GoalVIN run of
     ``se`` is ``se_vin``).
     """
-    root = Path(results_dir) / env_id
     per: dict[str, dict[str, list[dict[int, float]]]] = defaultdict(lambda: defaultdict(list))
+    for method, metric, _seed, curve in _run_curves(env_id, results_dir, sources):
+        per[method][metric].append(curve)
+    return {m: dict(v) for m, v in per.items()}
+
+
+def _run_curves(env_id: str, results_dir: str | Path, sources: tuple[tuple[str, str, str], ...],
+                ) -> Iterator[tuple[str, str, int | None, dict[int, float]]]:
+    """``(method, metric, seed, {step: value})`` of every run's curves, as :func:`collect_run_curves` describes."""
+    root = Path(results_dir) / env_id
     for cfg_path in sorted(root.rglob("config.json")) if root.exists() else []:
         cfg = json.loads(cfg_path.read_text())
         mpath = cfg_path.parent / "metrics.jsonl"
         if cfg.get("env_id") != env_id or not mpath.exists():
             continue
         rows = metric_rows(mpath)  # flat (older files) or namespaced keys, read as namespaced
+        seed = cfg.get("seed")
         for metric, step_key, _ in sources:
             for key, method in ((metric_key(metric), run_method(env_id, cfg["placement"], cfg)),
                                 (f"{metric_key(metric)}_sv", "sv")):
                 curve = {int(r[step_key]): float(r[key]) for r in rows
                          if step_key in r and isinstance(r.get(key), int | float) and np.isfinite(r[key])}
                 if curve:
-                    per[method][metric].append(curve)
-    return {m: dict(v) for m, v in per.items()}
+                    yield method, metric, None if seed is None else int(seed), curve
 
 
 def collect_curves(env_id: str, results_dir: str | Path = "benchmarks/results") -> dict[str, dict[str, Any]]:
     """Learning curves per method from each run's ``metrics.jsonl`` (``success_eval`` rows).
 
-    Returns ``{method: {"steps": [...], "mean": [...], "std": [...], "n_seeds": k}}`` on the eval
-    steps all seeds share; a baseline run's ``success_eval_sv`` rows give the SV curve.
+    Returns ``{method: {"steps": [...], "mean": [...], "std": [...], "n_seeds": k, "runs": {seed: {step: value}}}}``:
+    mean and std on the eval steps all seeds share, and each seed's whole curve; a baseline run's
+    ``success_eval_sv`` rows give the SV curve.
     """
+    by_method: dict[str, list[tuple[int | None, dict[int, float]]]] = defaultdict(list)
+    for method, _metric, seed, curve in _run_curves(env_id, results_dir, CURVE_SOURCES[:1]):
+        by_method[method].append((seed, curve))
     out: dict[str, dict[str, Any]] = {}
-    for method, by_metric in collect_run_curves(env_id, results_dir).items():
-        curves = by_metric["success_eval"]
+    for method, runs in by_method.items():
+        curves = [c for _, c in runs]
         steps = sorted(set.intersection(*(set(c) for c in curves)))
         vals = np.array([[c[s] for s in steps] for c in curves])
         out[method] = {"steps": steps, "mean": vals.mean(0).tolist(), "std": vals.std(0).tolist(),
-                       "n_seeds": len(curves)}
+                       "n_seeds": len(curves), "runs": {s: c for s, c in runs if s is not None}}
     return out
 
 
@@ -318,6 +330,10 @@ def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
     once), so the same is also measured at an absolute success ``level``: ``steps_to_level`` and
     ``speedup_level``; a baseline that never reaches ``level`` gives the lower bound
     ``baseline's last evaluated step / method's steps`` (``speedup_level_bound`` is then True).
+
+    Per seed (where the curves carry their ``runs``): ``speedup_runs`` pairs each seed of a method
+    with the baseline's run of the same seed, both at the same threshold: ``[{"seed", "steps_to_80pct",
+    "speedup"}, ...]`` (``speedup`` None where either run never reaches it or the baseline has no such seed).
     """
     base = curves.get("baseline")
     if not base or not base["mean"]:
@@ -326,6 +342,16 @@ def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
 
     def first(c: dict[str, Any], at: float) -> float | None:
         return next((float(s) for s, m in zip(c["steps"], c["mean"], strict=True) if m >= at), None)
+
+    def first_run(curve: dict[int, float] | None) -> float | None:
+        return next((float(s) for s in sorted(curve) if curve[s] >= threshold), None) if curve and threshold > 0 else None
+
+    def per_seed(c: dict[str, Any]) -> list[dict[str, Any]]:
+        out = []
+        for seed, curve in sorted(c.get("runs", {}).items()):
+            s, b_s = first_run(curve), first_run(base.get("runs", {}).get(seed))
+            out.append({"seed": seed, "steps_to_80pct": s, "speedup": (b_s / s) if (b_s and s) else None})
+        return out
 
     b = first(base, threshold) if threshold > 0 else None
     b_level = first(base, level)
@@ -337,7 +363,7 @@ def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
         out[method] = {"steps_to_80pct": s, "speedup": (b / s) if (b and s) else None, "threshold": threshold,
                        "steps_to_level": s_level, "level": level,
                        "speedup_level": ((b_level or budget) / s_level) if s_level else None,
-                       "speedup_level_bound": b_level is None and s_level is not None}
+                       "speedup_level_bound": b_level is None and s_level is not None, "speedup_runs": per_seed(c)}
     return out
 
 
