@@ -7,10 +7,13 @@
 # PLACEMENT$METHOD_SUFFIX: the table's name of the cell's method (astoria_taxi.sh sets _vin: se_vin-s0).
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
 # (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS; $SV_VARIANTS (default "sv")
-# lists the verifier variants evaluated on each baseline run.
+# lists the verifier variants evaluated on each baseline run. $CPU (e.g. CPU=1) pins the cells to that core with
+# taskset: JAX sizes its thread pool by the process's affinity, so two Fetch cells pinned to cores 0 and 1 do not
+# contend (2026-12-24, two SE cells: 8.6 env steps/s pinned against 7.5 unpinned).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
+if [ -n "${CPU:-}" ]; then PY="taskset -c $CPU $PY"; fi
 ENV=$1; shift
 RES=${RESULTS:-benchmarks/results}/$ENV
 for cell in "$@"; do
