@@ -6,7 +6,8 @@
 # $RESULTS/ENV/METHOD-sSEED (default benchmarks/results, the folders precondrl table ENV reads), METHOD being
 # PLACEMENT$METHOD_SUFFIX: the table's name of the cell's method (astoria_taxi.sh sets _vin: se_vin-s0).
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
-# (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS; $SV_VARIANTS (default "sv")
+# (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS, extra flags of every
+# evaluation (e.g. --env-set KEY=VALUE: SV's grounding on a baseline's weights) from $EVAL_ARGS; $SV_VARIANTS (default "sv")
 # lists the verifier variants evaluated on each baseline run. $CPU (e.g. CPU=1) pins the cells to that core with
 # taskset: JAX sizes its thread pool by the process's affinity, so two Fetch cells pinned to cores 0 and 1 do not
 # contend (2026-12-24, two SE cells: 8.6 env steps/s pinned against 7.5 unpinned).
@@ -31,10 +32,12 @@ for cell in "$@"; do
     # shellcheck disable=SC2086
     $PY -m precondrl.cli train "$ENV" --placement "$placement" --seed "$seed" --steps "$steps" --out "$run" --no-progress ${TRAIN_ARGS:-}
   fi
-  $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES}
+  # shellcheck disable=SC2086
+  $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} ${EVAL_ARGS:-}
   if [ "$placement" = baseline ]; then  # SV is the baseline's weights under the verifier
     for sv in ${SV_VARIANTS:-sv}; do
-      $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "$sv"
+      # shellcheck disable=SC2086
+      $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "$sv" ${EVAL_ARGS:-}
     done
   fi
   mkdir -p "$dest"

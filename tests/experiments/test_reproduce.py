@@ -59,6 +59,7 @@ def _cell(**kw: Any) -> dict[str, Any]:
     (_cell(set=[1]), "set", "must be a table"),
     (_cell(num_cpus=0), "num_cpus", "positive number"),
     (_cell(group="a/b"), "'a/b'", "folder name"),
+    (_cell(eval_env_set=[1]), "eval_env_set", "must be a table"),
 ])
 def test_a_bad_cell_raises_a_suite_error_naming_the_value_and_the_fix(entry: dict[str, Any], named: str,
                                                                      fix: str) -> None:
@@ -99,6 +100,22 @@ def test_defaults_merge_under_each_cell_and_seeds_expand() -> None:
                                                                                       "episodes": 7}}))
     assert [c.seed for c in s.cells] == [0, 2]
     assert all(c.overrides == {"lr": 0.1, "hidden": 8} and c.episodes == 7 for c in s.cells)
+
+
+def test_eval_env_set_goes_to_every_evaluation_of_the_cell_and_is_checked_before_anything_runs() -> None:
+    fetch = "fetch-pick-place"
+    s = rp.parse_suite(_suite({"env": fetch, "method": "baseline", "seed": 0, "steps": 10, "verifiers": ["sv"],
+                               "eval_env_set": {"window": 15}}, defaults={fetch: {"eval_env_set": {"tau_reach": 0.03}}}))
+    cell = s.cells[0]
+    assert cell.eval_options == {"tau_reach": 0.03, "window": 15} and cell.env_options == {}
+    assert "--env-set" not in rp.train_command(cell, "r")  # the baseline trains under the defaults
+    assert [argv[5:] for argv in rp.eval_commands(cell, "r")] == [
+        ["--env-set", "tau_reach=0.03", "window=15"], ["--placement", "sv", "--env-set", "tau_reach=0.03", "window=15"]]
+    rp._check_cells(s.cells)
+    bad = rp.parse_suite(_suite({"env": fetch, "method": "baseline", "seed": 0, "steps": 10,
+                                 "eval_env_set": {"tau_rech": 0.03}}))
+    with pytest.raises(SuiteError, match="tau_rech.*eval_env_set"):
+        rp._check_cells(bad.cells)
 
 
 def test_seeds_option_runs_seeds_0_to_n_minus_1_of_every_row() -> None:
@@ -185,7 +202,8 @@ def _parsed(argv: list[str]) -> dict[str, Any]:
                 "run": Path(a.out).name, "resume": a.resume, "no_progress": a.no_progress,
                 "set": {**(get_apparatus(a.env, a.apparatus).overrides() if a.apparatus else {}), **_overrides(a.set)},
                 "env_set": _overrides(a.env_set)}
-    return {"cmd": "eval", "run": Path(a.run_dir).name, "episodes": a.episodes, "placement": a.placement}
+    return {"cmd": "eval", "run": Path(a.run_dir).name, "episodes": a.episodes, "placement": a.placement,
+            "env_set": _overrides(a.env_set)}
 
 
 def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:

@@ -83,6 +83,8 @@ def eval_commands(cell: Cell, run: str | Path, python: str | None = None,
             argv += ["--episodes", str(cell.episodes)]
         if p != cell.method:
             argv += ["--placement", p]
+        if cell.eval_options:
+            argv += ["--env-set", *_pairs(cell.eval_options)]
         out.append(argv)
     return out
 

@@ -306,7 +306,7 @@ def _check_options(backend: str, address: str | None, jobs: int | None) -> None:
 
 
 def _check_cells(cells: Sequence[Cell]) -> None:
-    """Every ``set`` / ``env_set`` key against the agent's config and the domain's options, before anything runs."""
+    """Every ``set`` / ``env_set`` / ``eval_env_set`` key against the agent's config and the domain's options, before anything runs."""
     from precondrl.experiments.registry import get_domain
     from precondrl.experiments.runs import resolve_cell
 
@@ -316,8 +316,9 @@ def _check_cells(cells: Sequence[Cell]) -> None:
             _, spec = resolve_cell(dom, c.method)
             spec.config(c.steps, c.seed, dict(c.overrides))
             dom.env_kwargs(dict(c.env_options) or None)
+            dom.env_kwargs({**c.env_options, **c.eval_options} or None)  # what its evaluations run with
         except (PrecondError, TypeError, ValueError) as e:
-            raise SuiteError(f"cell {c.key}: {e}; fix its set / env_set in the suite file") from None
+            raise SuiteError(f"cell {c.key}: {e}; fix its set / env_set / eval_env_set in the suite file") from None
 
 
 def reproduce(suite: str | Path | Suite, *, env: str | None = None, seeds: int | None = None, backend: str = "local",

@@ -20,6 +20,7 @@ more seeds::
     steps = 100_000
     set = { n_envs = 16 }                # precondrl train --set KEY=VALUE
     env_set = {}                         # precondrl train --env-set KEY=VALUE
+    eval_env_set = {}                    # precondrl eval --env-set KEY=VALUE (every evaluation of the cell)
     verifiers = ["sv", "sv_block"]       # a baseline's extra precondrl eval --placement runs
     episodes = 100                       # precondrl eval --episodes (default: the domain's)
     num_cpus = 1                         # CPUs the cell needs (Ray's num_cpus; local --jobs slots)
@@ -60,7 +61,7 @@ AGENTS: dict[str, str] = {"minigrid-om-1dlh": "ppo_rnd", "fetch-pick-place": "sa
 RATES: dict[str, tuple[float, float]] = {"minigrid-om-1dlh": (1500.0, 60.0), "fetch-pick-place": (40.0, 60.0),
                                          "astoria-taxi": (300.0, 60.0)}
 SUITE_KEYS = frozenset({"name", "description", "banner", "runs", "results", "report", "defaults", "cells"})
-CELL_KEYS = frozenset({"env", "method", "seed", "seeds", "steps", "set", "env_set", "verifiers", "episodes",
+CELL_KEYS = frozenset({"env", "method", "seed", "seeds", "steps", "set", "env_set", "eval_env_set", "verifiers", "episodes",
                        "num_cpus", "est_s", "group"})
 DEFAULT_KEYS = CELL_KEYS - {"env", "method", "seed", "seeds", "group"}
 RESERVED_SET = frozenset({"seed", "steps", "total_steps", "placement"})  # the cell's own fields
@@ -79,6 +80,8 @@ class Cell:
         steps: env steps to train.
         overrides: ``--set`` keys of ``precondrl train``.
         env_options: ``--env-set`` keys.
+        eval_options: ``precondrl eval --env-set`` keys of each of its evaluations (e.g. SV's grounding on a
+            baseline trained under the domain's defaults: a BN that only observes does not change its training).
         verifiers: extra evaluations of a baseline's weights (``sv``, ``sv_block``).
         episodes: ``precondrl eval --episodes`` (None: the domain's default).
         num_cpus: CPUs the cell needs.
@@ -96,6 +99,7 @@ class Cell:
     steps: int
     overrides: Mapping[str, Any] = field(default_factory=dict)
     env_options: Mapping[str, Any] = field(default_factory=dict)
+    eval_options: Mapping[str, Any] = field(default_factory=dict)
     verifiers: tuple[str, ...] = ()
     episodes: int | None = None
     num_cpus: float = 1.0
@@ -240,9 +244,9 @@ def _overrides(value: Any, where: str) -> dict[str, Any]:
 
 
 def _merged(entry: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
-    """The entry over its env's defaults; ``set`` and ``env_set`` tables are merged key by key."""
+    """The entry over its env's defaults; ``set``, ``env_set`` and ``eval_env_set`` tables are merged key by key."""
     out = {**defaults, **entry}
-    for key in ("set", "env_set"):
+    for key in ("set", "env_set", "eval_env_set"):
         if key in defaults and key in entry:
             out[key] = {**defaults[key], **entry[key]}
     return out
@@ -264,6 +268,7 @@ def _parse_entry(entry: Any, index: int, defaults: Mapping[str, Mapping[str, Any
         raise SuiteError(f"{where}: group must be a folder name (group = \"1m\"), got {group!r}")
     base = Cell(env=env, method=method, seed=0, steps=_whole(e["steps"], "steps", where, 1),
                 overrides=_overrides(e.get("set", {}), where), env_options=_table(e.get("env_set", {}), "env_set", where),
+                eval_options=_table(e.get("eval_env_set", {}), "eval_env_set", where),
                 verifiers=_verifiers(e.get("verifiers", []), env, method, where),
                 episodes=None if episodes is None else _whole(episodes, "episodes", where, 1),
                 num_cpus=_positive(e.get("num_cpus", 1), "num_cpus", where),
