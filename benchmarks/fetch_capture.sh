@@ -11,10 +11,10 @@
 set -euo pipefail
 CAPTURE="tau_reach=0.03 tau_below=0.02 tau_above=0.025 window=15"
 for cell in "$@"; do
-  zone="--env-set $CAPTURE"
-  if [[ $cell == baseline:* ]]; then zone=""; fi
+  train_zone="--env-set $CAPTURE" eval_zone=""  # SE / SL: the zone is the run's, so its evaluations have it
+  if [[ $cell == baseline:* ]]; then train_zone="" eval_zone="--env-set $CAPTURE"; fi
   RUNS=${RUNS:-runs/capture} RESULTS=${RESULTS:-runs/capture/results} \
-    TRAIN_ARGS="--apparatus deep-utd2-ln-ebp-rank --set checkpoint_every=10000${zone:+ $zone}" \
-    RESUME_ARGS="--set checkpoint_every=10000" EVAL_ARGS="--env-set $CAPTURE" \
+    TRAIN_ARGS="--apparatus deep-utd2-ln-ebp-rank --set checkpoint_every=10000${train_zone:+ $train_zone}" \
+    RESUME_ARGS="--set checkpoint_every=10000" EVAL_ARGS="$eval_zone" \
     bash "$(dirname "$0")/cells.sh" fetch-pick-place "$cell"
 done
