@@ -182,7 +182,8 @@ def _script_commands(tmp_path: Path, script: str, args: list[str], env: dict[str
     """What ``benchmarks/SCRIPT`` runs (copied into ``tmp_path``: the scripts write where they live)."""
     tree = tmp_path / "tree"
     (tree / "benchmarks").mkdir(parents=True, exist_ok=True)
-    for name in ("cells.sh", "minigrid_om.sh", "fetch_variant.sh", "astoria_taxi.sh", "astoria_taxi_1m.sh"):
+    for name in ("cells.sh", "minigrid_om.sh", "fetch_variant.sh", "fetch_capture.sh", "astoria_taxi.sh",
+                 "astoria_taxi_1m.sh"):
         shutil.copy(ROOT / "benchmarks" / name, tree / "benchmarks" / name)
     fake, log = tmp_path / "fake_python", tmp_path / "argv.jsonl"
     fake.write_text(FAKE_PY.format(python=sys.executable))
@@ -222,6 +223,7 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
      [f"{MG}/baseline-s2"]),
     ("fetch_variant.sh", ["deep-utd2-ln-ebp-rank", "baseline:1:300000", "sl_targets:0:60000"],
      {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/baseline-s1", "fetch-pick-place/sl_targets-s0"]),
+    ("fetch_capture.sh", ["se:0:150000"], {}, ["fetch-pick-place/se-s0"]),
     ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl-s1", "astoria-taxi/sv-s2"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
