@@ -1,7 +1,7 @@
 """What one TD step of a taxi GNN cell costs, and its parts (process CPU time, one thread).
 
-Usage: python step_cost.py RUN_AGENT_DIR [N]   e.g. RUNS/metric-g4/astoria-taxi/se-s0/agent 10
-Loads the run's checkpoint into a GNNHERTrainer (a copy of the folder is safest: the trainer may write to it) and
+Usage: python step_cost.py RUN [N]   e.g. RUNS/metric-g4/astoria-taxi/se-s0 10
+Loads the run's checkpoint (greedy_reach.py's ``load_run``; a copy of the folder is safest) and
 times N TD steps, the online forward, forward + backward, and (no gradients) the target forward with its parts:
 the goal-independent node states and one refinement round.
 """
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import torch
 
-from precondrl.domains.astoria.gnn_config import GNNHERConfig
-from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
+sys.path.insert(0, str(Path(__file__).parents[1] / "2026-12-24-taxi-lap-pe"))
+from greedy_reach import load_run  # noqa: E402
 
 
 def per_call(f: Callable[[], object], n: int) -> float:
@@ -27,8 +27,8 @@ def per_call(f: Callable[[], object], n: int) -> float:
 
 
 def main(run: Path, n: int) -> dict[str, object]:
-    cfg = GNNHERConfig(**json.loads((run / "config.json").read_text()))
-    tr = GNNHERTrainer(cfg, run_dir=run, resume=True)
+    tr, _, _ = load_run(run)
+    cfg = tr.config
     batch = tr.replay.sample(tr.rng, cfg.goals_per_batch, her_ratio=cfg.her_ratio,
                              uniform_per_goal=cfg.uniform_per_goal, sweep=cfg.sweep)
     goals, graph, target = torch.as_tensor(batch.goals), tr.graph, tr.target

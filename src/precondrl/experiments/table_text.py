@@ -113,6 +113,11 @@ def _setting_methods(rows: list[dict[str, Any]], setting: str, paper: dict[str, 
     return methods
 
 
+def _short(env_id: str, method: str) -> str:
+    """A method's label up to its colon (``SV``, ``SE + g* targets``), for footnotes."""
+    return _label(env_id, method).split(":")[0]
+
+
 def _options_text(opts: dict[str, Any] | None) -> str:
     if opts is None:
         return "differs between its seeds (see env_config_runs in --json)"
@@ -128,7 +133,7 @@ def _options_notes(env_id: str, rows: list[dict[str, Any]]) -> list[str]:
         return []
     groups: dict[str, list[str]] = {}
     for r in rows:
-        groups.setdefault(_options_text(r.get("env_config", {})), []).append(_label(env_id, r["method"]).split(":")[0])
+        groups.setdefault(_options_text(r.get("env_config", {})), []).append(_short(env_id, r["method"]))
     lines = [f"Domain options (the BN's grounding): {', '.join(ms)}: {text}." for text, ms in groups.items()]
     bn_rows = {_options_text(r.get("env_config", {})) for r in rows
                if r.get("setting") == "paper" and r["method"] in ("sv", "se", "sl")}
@@ -144,7 +149,7 @@ def _speedup_notes(env_id: str, rows: list[dict[str, Any]]) -> list[str]:
         runs = r.get("speedup_runs") or []
         if r["method"] != "baseline" and runs:
             seeds = ", ".join(f"s{x['seed']} {_num(x['speedup'], '.2f')}" for x in runs)
-            parts.append(f"{_label(env_id, r['method']).split(':')[0]}: {seeds}")
+            parts.append(f"{_short(env_id, r['method'])}: {seeds}")
     if not parts:
         return []
     return ["Speed-up per seed (the baseline run of the same seed / the method's env steps to the same 80 % "
