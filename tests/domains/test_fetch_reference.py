@@ -99,21 +99,26 @@ def _negated(bn: PreconditionBN) -> PreconditionBN:
 
 
 def _fitted_head(bn: PreconditionBN) -> torch.nn.Module:
-    """P_psi fitted on every (phi, sigma) bit pattern to the slot gate's label (rule or hold), so it fires."""
+    """P_psi fitted on every (phi, sigma) bit pattern to the slot gate's phase, so it fires.
+
+    Close (1) where the rule holds or the fingers are closing at the cube (the gate's window, read
+    from the state), hold (2) while holding, idle (0) elsewhere.
+    """
     from precondrl.placements.learner import make_p_head
 
     names = bn.predicate_names + bn.subgoal_names
     x = np.array(list(itertools.product([0.0, 1.0], repeat=len(names))), dtype=np.float32)
     v = {n: x[:, i].astype(bool) for i, n in enumerate(names)}
-    y = (v["fingers_open"] & ~v["holding"] & v["reached"]) | v["holding"]
+    close = v["reached"] & ~v["holding"]  # the rule (fingers open) or the window (fingers closing)
+    y = np.where(v["holding"], 2, np.where(close, 1, 0))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a tiny net: one thread is faster on a shared machine
     try:
         torch.manual_seed(0)
-        head = make_p_head(bn.feature_dim, 1)
+        head = make_p_head(bn.feature_dim, 2)
         opt = torch.optim.Adam(head.parameters(), lr=3e-2)
         xt, yt = torch.from_numpy(x), torch.from_numpy(y.astype(np.int64))
-        for _ in range(100):
+        for _ in range(300):
             loss = torch.nn.functional.cross_entropy(head(xt), yt)
             opt.zero_grad()
             loss.backward()
@@ -153,3 +158,25 @@ def test_sl_at_evaluation_takes_the_same_actions_when_every_rule_is_negated():
         np.testing.assert_array_equal(a, b)  # the gripper values (and motions) actually sent are identical
         assert legal_a == [not x for x in legal_b]  # the BN really was swapped: rho is negated at every step
     assert all((a[:, 3] < 0).any() for a, _ in plain)  # P_psi did close the gripper in every episode
+
+
+def test_sl_whose_head_agrees_with_the_gate_executes_what_se_executes():
+    """With phases, a head that agrees with the slot gate sends SE's actions: closes where SE closes,
+    stands still while closing and moves again once holding (so SL differs from SE only where P_psi errs)."""
+    head = _fitted_head(make_bn())
+    seeds = [EVAL_SEED + k for k in range(2)]
+    se = _executed(make_env("se"), seeds)
+    sl = _executed(make_env("sl", sl_head=head, sl_training=False), seeds)
+    for (a, _), (b, _) in zip(se, sl, strict=True):
+        np.testing.assert_array_equal(a, b)
+        closed = b[:, 3] < 0
+        assert (closed & (b[:, :3] == 0).all(1)).any()  # still while the fingers close
+        assert (closed & (b[:, :3] != 0).any(1)).any()  # carried, the gripper closed, once holding
+
+
+def test_sl_refuses_a_head_of_the_wrong_width():
+    from precondrl.core.errors import BNValidationError
+    from precondrl.placements.learner import make_p_head
+
+    with pytest.raises(BNValidationError, match="outputs 2 logits; with phases=True it needs 3"):
+        make_env("sl", sl_head=make_p_head(make_bn().feature_dim, 1), sl_training=False)

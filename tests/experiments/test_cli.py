@@ -176,22 +176,25 @@ FETCH_TINY = ["--set", "learning_starts=100", "batch_size=32", "net_arch=[32, 32
 
 
 @pytest.mark.expensive
-def test_fetch_sl_resumes_its_head_and_its_metrics(tmp_path, capsys):
+@pytest.mark.parametrize("placement", ["sl", "sl_targets"])  # three balanced label rings; one uniform ring
+def test_fetch_sl_resumes_its_head_and_its_metrics(tmp_path, capsys, placement):
     pytest.importorskip("gymnasium_robotics")
     import torch
 
     out = tmp_path / "sl"
-    args = ["train", "fetch-pick-place", "--placement", "sl_targets", "--seed", "0", "--out", str(out), "--no-progress"]
+    args = ["train", "fetch-pick-place", "--placement", placement, "--seed", "0", "--out", str(out), "--no-progress"]
     assert main([*args, "--steps", "300", *FETCH_TINY]) == 0
     first = torch.load(out / "sl_learner.pt", weights_only=False)
-    assert first["n"] == 300  # one BN label per env step
+    assert first["steps"] == sum(first["labels"]["n"]) == 300  # one BN label per env step
+    assert len(first["labels"]["n"]) == (3 if placement == "sl" else 1)
     config = json.loads((out / "config.json").read_text())  # as if a 400-step run had stopped at 300
     config["steps"] = config["agent_config"]["total_steps"] = 400
     (out / "config.json").write_text(json.dumps(config))
     assert main([*args, "--resume"]) == 0
     second = torch.load(out / "sl_learner.pt", weights_only=False)
-    assert second["n"] == 400  # online learning went on from the saved memory, not from a fresh head
-    assert np.array_equal(second["x"][:300], first["x"])
+    assert second["steps"] == 400  # online learning went on from the saved memory, not from a fresh head
+    for x2, x1 in zip(second["labels"]["x"], first["labels"]["x"], strict=True):
+        assert np.array_equal(x2[: len(x1)], x1)
     steps = [json.loads(line)["global_step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == sorted(set(steps))  # no row logged twice across the resume
     (out / "replay_buffer.pkl").unlink()

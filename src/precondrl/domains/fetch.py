@@ -239,7 +239,8 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     training env's ``head``) and ``sl_training=False`` for an evaluation env.
     ``se_targets``: SE plus :class:`~precondrl.placements.targets.SubgoalTargets`: the policy's goal is
     g*'s target (the block, then the goal) and its achieved goal the gripper, as in the taxi's legs.
-    ``sl_targets``: the same targets over SL (P_psi still decides the gripper, with no mask).
+    ``sl_targets``: the same targets over SL (P_psi still decides the gripper, with no mask), with the
+    learner's two-class head and uniform label memory (``phases=False, balanced=False``).
     ``bn``: the precondition BN the wrappers read instead of ``make_bn(thresholds)`` (e.g. one whose
     rules were altered, to test what a placement reads); the slot still comes from ``thresholds``.
     """
@@ -266,7 +267,9 @@ def make_env(placement: Literal["raw", "baseline", "sv", "se", "se_targets", "sl
     if placement == "sv":
         return CompoundVerifier(env, bn, slot, tracer=tracer)
     if placement in ("sl", "sl_targets"):
-        learner = CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training)
+        # sl_targets keeps the learner it was measured with: fire / no fire, one uniformly sampled label ring
+        legacy = {} if placement == "sl" else {"phases": False, "balanced": False}
+        learner = CompoundLearner(env, bn, slot, tracer=tracer, seed=seed, head=sl_head, training=sl_training, **legacy)
         return learner if placement == "sl" else with_targets(learner)
     if placement == "baseline":
         return CompoundObserver(env, bn, slot, tracer=tracer)
