@@ -134,6 +134,30 @@ def test_the_refinement_reads_the_same_inputs_starts_at_the_base_values_and_lear
         GoalRefinedMetricGNN(refine=0)
 
 
+def test_node_states_are_computed_once_without_gradients_and_follow_every_weight_update(zone7_graph):
+    torch.manual_seed(3)
+    model = _trained_like(GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=2))
+    target = GoalRefinedMetricGNN(hidden=8, iterations=2, embed=4, refine=2)
+    target.load_state_dict(model.state_dict())
+    target.requires_grad_(False)  # a target net: cached even with gradients enabled
+    with torch.no_grad():
+        acting = model.node_values(zone7_graph, [0, 4])
+        assert model._node_states(zone7_graph) is model._node_states(zone7_graph)  # one message passing
+    online = model.node_values(zone7_graph, [0, 4])  # with gradients: computed afresh, the same values
+    assert online.requires_grad and torch.equal(acting, online.detach())
+    assert target._node_states(zone7_graph) is target._node_states(zone7_graph)
+    assert torch.equal(target.node_values(zone7_graph, [0, 4]), acting)
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    online.sum().backward()
+    opt.step()  # an optimiser step: the acting cache is stale
+    with torch.no_grad():
+        after = model.node_values(zone7_graph, [0, 4])
+    assert not torch.equal(after, acting) and torch.equal(after, model.node_values(zone7_graph, [0, 4]).detach())
+    assert torch.equal(target.node_values(zone7_graph, [0, 4]), acting)  # not synced yet
+    target.load_state_dict(model.state_dict())  # the sync
+    assert torch.equal(target.node_values(zone7_graph, [0, 4]), after)
+
+
 def test_embeddings_do_not_depend_on_the_goal_and_values_are_a_quasimetric(zone7_graph):
     torch.manual_seed(1)
     model = _trained_like(GoalMetricGNN(hidden=16, iterations=3, embed=8))

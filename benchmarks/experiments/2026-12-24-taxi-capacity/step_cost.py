@@ -2,7 +2,8 @@
 
 Usage: python step_cost.py RUN [N]   e.g. RUNS/metric-g4/astoria-taxi/se-s0 10
 Loads the run's checkpoint (greedy_reach.py's ``load_run``; a copy of the folder is safest) and
-times N TD steps, the online forward, forward + backward, and (no gradients) the target forward with its parts:
+times N TD steps (then N with the target net's node states recomputed on every call, then N cached again),
+the online forward, forward + backward, and (no gradients) the target forward with its parts:
 the goal-independent node states and one refinement round.
 """
 
@@ -35,11 +36,16 @@ def main(run: Path, n: int) -> dict[str, object]:
     out: dict[str, object] = {"run": str(run), "env_steps": tr.env_steps, "goals": len(batch.goals),
                               "transitions_per_goal": [len(x) for x in batch.node]}
     out["td_step_s"] = per_call(tr._td_update, n)
+    if hasattr(target, "_message_passing"):  # the same step with the target's node states recomputed every call
+        target._node_states = target._message_passing
+        out["td_step_uncached_s"] = per_call(tr._td_update, n)
+        del target._node_states
+        out["td_step_again_s"] = per_call(tr._td_update, n)
     out["online_forward_s"] = per_call(lambda: tr.model.q_values(graph, goals), n)
     out["forward_backward_s"] = per_call(lambda: tr.model.q_values(graph, goals).sum().backward(), n)
     with torch.no_grad():
         out["target_forward_s"] = per_call(lambda: target.q_values(graph, goals), n)
-        out["node_states_s"] = per_call(lambda: target._node_states(graph), n)
+        out["node_states_s"] = per_call(lambda: target._message_passing(graph), n)  # uncached
         if getattr(target, "refine", 0):
             _, _, z, e, deg = target._refine_start(graph, goals)
             out["refine_round_s"] = per_call(lambda: target._refine_round(graph, z, e, deg), n)

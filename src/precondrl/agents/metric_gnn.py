@@ -128,6 +128,7 @@ class GoalMetricGNN(GoalValueNet):
             self.head = nn.Sequential(nn.Linear(4 * self.embed + n_edge + 1, self.move_head), nn.ReLU(), head_last)
         self.forward_count = 0
         self._reverse: dict[int, _Reverse] = {}
+        self._states: dict[int, tuple[int, torch.Tensor]] = {}  # per graph: (weights version, node states)
 
     # -- embedding
     def _edge_features(self, graph: GraphTensors) -> torch.Tensor:
@@ -153,7 +154,21 @@ class GoalMetricGNN(GoalValueNet):
         return self._readout(graph, self._node_states(graph))
 
     def _node_states(self, graph: GraphTensors) -> torch.Tensor:
-        """``(N, hidden)`` node states after the goal-independent message passing."""
+        """``(N, hidden)`` node states after the goal-independent message passing.
+
+        Without gradients (acting, or a target net that requires none) they are computed once per graph
+        and weights: the cache is keyed on the parameters' version counters, which every in-place
+        update (an optimiser step, ``load_state_dict``) advances.
+        """
+        if torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters()):
+            return self._message_passing(graph)
+        version = sum(p._version for p in self.parameters())
+        hit = self._states.get(id(graph))
+        if hit is None or hit[0] != version:
+            hit = self._states[id(graph)] = (version, self._message_passing(graph))
+        return hit[1]
+
+    def _message_passing(self, graph: GraphTensors) -> torch.Tensor:
         rev = self._reverse.get(id(graph))
         if rev is None:
             rev = self._reverse[id(graph)] = _Reverse(graph)
