@@ -150,8 +150,15 @@ class CompoundLearner(CompoundEnforcer):
         self.labels = LabelMemory(memory, bn.feature_dim, n_classes, balanced=balanced)
         self._n = 0
         self._rng = np.random.default_rng(seed)
+        self._seed = seed
         self._still_left = 0
         self.losses: list[float] = []
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset as :class:`CompoundObserver` does; a ``seed`` also reseeds P_psi's exploration draws."""
+        if seed is not None:  # same reset seed, same episode (the head's weights aside)
+            self._gen.manual_seed(int(np.random.SeedSequence([self._seed, seed]).generate_state(1)[0]))
+        return super().reset(seed=seed, options=options)
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         """The policy's motion with the slot set by the head P_psi (trained on the BN's label while ``training``)."""
