@@ -148,7 +148,6 @@ class CompoundLearner(CompoundEnforcer):
         self.training, self.explore, self.phases = training, explore, phases
         self.train_every, self.batch = train_every, batch
         self.labels = LabelMemory(memory, bn.feature_dim, n_classes, balanced=balanced)
-        self._n = 0
         self._rng = np.random.default_rng(seed)
         self._seed = seed
         self._still_left = 0
@@ -192,8 +191,8 @@ class CompoundLearner(CompoundEnforcer):
         import torch.nn.functional as F
 
         self.labels.add(x, y)
-        self._n += 1
-        if self._n % self.train_every or self._n < self.batch:
+        n = int(self.labels.n.sum())  # labels seen so far, one per training step
+        if n % self.train_every or n < self.batch:
             return
         xb, yb = self.labels.sample(self.batch, self._rng)
         loss = F.cross_entropy(self.head(torch.from_numpy(xb)), torch.from_numpy(yb))
@@ -204,7 +203,7 @@ class CompoundLearner(CompoundEnforcer):
 
     def state_dict(self) -> dict[str, Any]:
         """Everything online learning continues from: head, optimiser, label memory and both RNGs."""
-        return {"head": self.head.state_dict(), "opt": self._opt.state_dict(), "steps": self._n,
+        return {"head": self.head.state_dict(), "opt": self._opt.state_dict(), "steps": int(self.labels.n.sum()),
                 "labels": self.labels.state_dict(), "rng": self._rng.bit_generator.state, "gen": self._gen.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -213,6 +212,5 @@ class CompoundLearner(CompoundEnforcer):
         self._opt.load_state_dict(state["opt"])
         if "labels" in state or "n" in state:  # "n", "x", "y": a one-ring memory saved before LabelMemory
             self.labels.load_state_dict(state.get("labels", state))
-            self._n = int(state.get("steps", state.get("n", 0)))
             self._rng.bit_generator.state = state["rng"]
             self._gen.set_state(state["gen"])
