@@ -13,26 +13,21 @@ import sys
 from typing import Any
 
 import numpy as np
-from sv_paired import ZONES  # this folder is on sys.path when the script runs
+from episode import episode_steps  # this folder is on sys.path when the script runs
+from sv_paired import ZONES
 
-from precondrl.agents.goal_eval import actor_in_use
 from precondrl.domains import fetch
 from precondrl.experiments.runs import load_agent
 
 
 def episode(agent: Any, env: Any, seed: int) -> tuple[list[tuple[np.ndarray, float, str | None]], float]:
     """Per step (cube - gripper, finger opening, SV's event kind) and the cube's final height."""
-    obs, _ = env.reset(seed=seed)
-    done, rows = False, []
-    with actor_in_use(agent.model, True):
-        while not done:
-            a, _ = agent.model.predict(agent.obs_norm.normalize_obs(obs) if agent.obs_norm else obs, deterministic=True)
-            o = obs["observation"]
-            obs, _, term, trunc, info = env.step(a)
-            ev = info.get("precond", {}).get("event")
-            rows.append((o[6:9].copy(), float(o[9:11].sum()), None if ev is None else ev.kind))
-            done = term or trunc
-    return rows, float(obs["observation"][5])
+    rows, final_z = [], float("nan")
+    for obs, _, nxt, info in episode_steps(agent, env, seed):
+        ev, o = info.get("precond", {}).get("event"), obs["observation"]
+        rows.append((o[6:9].copy(), float(o[9:11].sum()), None if ev is None else ev.kind))
+        final_z = float(nxt["observation"][5])
+    return rows, final_z
 
 
 paired = json.load(open(sys.argv[1]))

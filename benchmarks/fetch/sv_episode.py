@@ -7,28 +7,19 @@ cube's height (m), the policy's gripper value and SV's event (blocked / fired / 
 read why SV loses an episode its baseline solves (``sv_paired.py`` lists them). Writes nothing.
 """
 import sys
-from typing import Any
 
-from sv_paired import ZONES  # this folder is on sys.path when the script runs
+from episode import episode_steps  # this folder is on sys.path when the script runs
+from sv_paired import ZONES
 
-from precondrl.agents.goal_eval import actor_in_use
 from precondrl.domains import fetch
 from precondrl.experiments.runs import load_agent
 
 run, seed = sys.argv[1], int(sys.argv[2])
 agent, _ = load_agent(run, "sv")
 for name, env in (("baseline", fetch.make_env("baseline")), ("sv", fetch.make_env("sv", thresholds=ZONES["capture-w15"]))):
-    obs: Any
-    obs, _ = env.reset(seed=seed)
-    done, t = False, 0
     print("==", name)
-    with actor_in_use(agent.model, True):
-        while not done:
-            a, _ = agent.model.predict(agent.obs_norm.normalize_obs(obs) if agent.obs_norm else obs, deterministic=True)
-            o = obs["observation"]
-            obs, _, term, trunc, info = env.step(a)
-            ev = info.get("precond", {}).get("event")
-            print(f"{t:2d} cube-gripper {(o[6:9] * 100).round(1)} cm  fingers {o[9:11].sum() * 100:4.1f} cm  "
-                  f"cube z {o[5]:.3f}  policy gripper {a[3]:+.2f} {'' if ev is None else ev.kind}  "
-                  f"success {info.get('is_success')}")
-            t, done = t + 1, term or trunc
+    for t, (obs, a, _, info) in enumerate(episode_steps(agent, env, seed)):
+        o, ev = obs["observation"], info.get("precond", {}).get("event")
+        print(f"{t:2d} cube-gripper {(o[6:9] * 100).round(1)} cm  fingers {o[9:11].sum() * 100:4.1f} cm  "
+              f"cube z {o[5]:.3f}  policy gripper {a[3]:+.2f} {'' if ev is None else ev.kind}  "
+              f"success {info.get('is_success')}")
