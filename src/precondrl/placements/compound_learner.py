@@ -104,7 +104,7 @@ class CompoundLearner(CompoundEnforcer):
         env, bn, slot, tracer: as for :class:`~precondrl.placements.compound.CompoundEnforcer`.
         seed: seeds the head's initialisation and its sampling.
         train_every: env steps between two gradient steps of P_psi.
-        batch: samples per gradient step (drawn from the last ``memory`` steps).
+        batch: samples per gradient step (drawn from the label memory).
         memory: label pairs kept (see :class:`LabelMemory`).
         lr: Adam learning rate of P_psi.
         explore: while training, sample the slot from P_psi instead of taking its argmax.
