@@ -278,7 +278,7 @@ def _cmd_bench(a: argparse.Namespace) -> None:
     else:
         print(f"raw {res['raw_steps_per_s']:.0f} steps/s, SE-wrapped {res['se_steps_per_s']:.0f} steps/s "
               f"({res['clock']}), ratio {res['ratio_median']:.3f} median of {res['chunks']} chunks "
-              f"({res['ratio_min']:.3f}..{res['ratio_max']:.3f}), {res['ratio_total']:.3f} overall")
+              f"({res['ratio_min']:.3f}..{res['ratio_max']:.3f}), {res['ratio_total']:.3f} overall, on {res['cpu']}")
 
 
 def _cmd_bn(a: argparse.Namespace) -> None:

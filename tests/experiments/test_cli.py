@@ -132,6 +132,7 @@ def test_overhead_bench_reports_a_ratio():
     assert res["raw_steps_per_s"] > 0 and res["se_steps_per_s"] > 0 and 0.2 < res["ratio_median"] < 5
     lo, hi = res["ratio_median_ci95"]
     assert lo <= res["ratio_median"] <= hi
+    assert isinstance(res["cpu"], str) and res["cpu"]  # ratios are comparable on one CPU model only
 
 
 def test_table_with_no_results_is_empty(tmp_path):

@@ -52,7 +52,11 @@ def _executed(nav: tuple[int, ...], actions: list[int], seeds: list[int], ends: 
 
 
 def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) -> dict[str, Any]:
-    """Raw and SE-wrapped steps/s (medians over alternating chunks) and the median ratio."""
+    """Raw and SE-wrapped steps/s (medians over alternating chunks) and the median ratio, with the CPU they ran on.
+
+    The ratio depends on the CPU (the wrapper's cost is mostly cache misses after the env's own step), so
+    compare ratios measured on one CPU model only.
+    """
     dom = get_domain(env_id)
     from precondrl.core.trace import MemoryTracer
     from precondrl.placements.wrappers import Enforcer
@@ -81,7 +85,9 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     ratio = cpu_raw / cpu_se
     # how precise the median is: a bootstrap over chunks (seeded, so the report is reproducible)
     boot = np.median(np.random.default_rng(seed).choice(ratio, (1000, ratio.size)), axis=1)
-    return {"env_id": env_id, "steps_per_chunk": steps, "chunks": repeats, "clock": "process CPU time",
+    from precondrl.experiments.runs import cpu_model
+
+    return {"env_id": env_id, "cpu": cpu_model(), "steps_per_chunk": steps, "chunks": repeats, "clock": "process CPU time",
             "raw_steps_per_s": round(steps / float(np.median(cpu_raw)), 1),
             "se_steps_per_s": round(steps / float(np.median(cpu_se)), 1),
             "ratio_median": round(float(np.median(ratio)), 4),

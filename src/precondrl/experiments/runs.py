@@ -42,8 +42,8 @@ from precondrl.experiments.registry import (
 )
 from precondrl.experiments.run_config import RunConfig
 
-__all__ = ["EVAL_SEED", "RESUME_KEYS", "SL_PLACEMENTS", "SV_PLACEMENTS", "EpisodePolicy", "episode_draws", "evaluate_run",
-           "load_agent", "read_config", "resolve_cell", "run_episodes", "train"]
+__all__ = ["EVAL_SEED", "RESUME_KEYS", "SL_PLACEMENTS", "SV_PLACEMENTS", "EpisodePolicy", "cpu_model", "episode_draws",
+           "evaluate_run", "load_agent", "read_config", "resolve_cell", "run_episodes", "train"]
 
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + k, never used in training
 RESUME_KEYS = frozenset({"checkpoint_every"})  # agent keys a resume may change: when files are written, not what trains
@@ -51,7 +51,7 @@ RESUME_KEYS = frozenset({"checkpoint_every"})  # agent keys a resume may change:
 
 def _versions() -> dict[str, str]:
     # the CPU and the simulator build too: a Fetch action log replays bit for bit only where both match
-    out = {"python": platform.python_version(), "cpu": _cpu_model()}
+    out = {"python": platform.python_version(), "cpu": cpu_model()}
     for pkg in ("precondrl", "numpy", "gymnasium", "minigrid", "torch", "stable-baselines3", "sb3-contrib",
                 "sbx-rl", "jax", "mujoco", "gymnasium-robotics", "torch-geometric"):
         try:
@@ -61,7 +61,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
     """The CPU's name, family and model (``/proc/cpuinfo``), or what ``platform`` knows elsewhere."""
     try:
         with open("/proc/cpuinfo") as fh:  # the first processor's block
