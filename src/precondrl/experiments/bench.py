@@ -59,6 +59,7 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     """
     dom = get_domain(env_id)
     from precondrl.core.trace import MemoryTracer
+    from precondrl.experiments.runs import cpu_model
     from precondrl.placements.wrappers import Enforcer
 
     raw = dom.make_env("raw")
@@ -85,8 +86,6 @@ def overhead(env_id: str, steps: int = 5_000, repeats: int = 12, seed: int = 0) 
     ratio = cpu_raw / cpu_se
     # how precise the median is: a bootstrap over chunks (seeded, so the report is reproducible)
     boot = np.median(np.random.default_rng(seed).choice(ratio, (1000, ratio.size)), axis=1)
-    from precondrl.experiments.runs import cpu_model
-
     return {"env_id": env_id, "cpu": cpu_model(), "steps_per_chunk": steps, "chunks": repeats, "clock": "process CPU time",
             "raw_steps_per_s": round(steps / float(np.median(cpu_raw)), 1),
             "se_steps_per_s": round(steps / float(np.median(cpu_se)), 1),
