@@ -16,10 +16,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sv_paired import ZONES  # this folder is on sys.path when the script runs
+
 from precondrl.experiments.suite_outputs import write_tables
 from precondrl.experiments.suites import load_suite
 
-CAPTURE = {"tau_reach": 0.03, "tau_below": 0.02, "tau_above": 0.025, "window": 15}
+# the zone's fields that differ from the defaults, as the runs' env_config records them
+CAPTURE = {k: getattr(ZONES["capture-w15"], k) for k in ("tau_reach", "tau_below", "tau_above", "window")}
 SUITE = Path("benchmarks/suites/paper.toml")
 RESULTS = Path("benchmarks/results")
 
