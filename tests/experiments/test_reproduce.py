@@ -150,7 +150,8 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
         rows.setdefault(c.row, []).append(c.seed)
     assert rows == {("", MG, "baseline"): [0, 1, 2], ("", MG, "se"): [0, 1, 2], ("", MG, "sl"): [0, 1, 2],
                     ("", MG, "maskable_ppo"): [0, 1, 2], ("", "fetch-pick-place", "baseline"): [0, 1, 2],
-                    ("", "fetch-pick-place", "se"): [0, 1], ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
+                    ("", "fetch-pick-place", "se"): [0, 1], ("", "fetch-pick-place", "sl"): [0],
+                    ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
                     ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
                     ("", "astoria-taxi", "sv"): [0, 1, 2], ("", "astoria-taxi", "se"): [0, 1, 2],
                     ("", "astoria-taxi", "sl"): [0, 1, 2]}
@@ -223,7 +224,7 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
      [f"{MG}/baseline-s2"]),
     ("fetch_variant.sh", ["deep-utd2-ln-ebp-rank", "baseline:1:300000", "sl_targets:0:60000"],
      {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/baseline-s1", "fetch-pick-place/sl_targets-s0"]),
-    ("fetch_capture.sh", ["se:0:150000"], {}, ["fetch-pick-place/se-s0"]),
+    ("fetch_capture.sh", ["se:0:150000", "sl:0:150000"], {}, ["fetch-pick-place/se-s0", "fetch-pick-place/sl-s0"]),
     ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl-s1", "astoria-taxi/sv-s2"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
