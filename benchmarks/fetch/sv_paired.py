@@ -34,6 +34,8 @@ ZONES: dict[str, fetch.FetchThresholds] = {
 # the same zones with a longer grasp window: a closing on a cube that must first be pushed along the
 # finger axis takes up to about 15 steps to reach ``holding`` (the window ends it after ``window``)
 ZONES.update({f"{k}-w15": dataclasses.replace(v, window=15) for k, v in list(ZONES.items())})
+# the capture zone also entered ahead: where the gripper, moving on at its velocity, reaches it within LEAD steps
+ZONES.update({f"capture-w15-lead{n}": dataclasses.replace(ZONES["capture-w15"], lead=n) for n in (3, 6)})
 
 
 def main() -> None:

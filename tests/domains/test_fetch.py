@@ -39,6 +39,20 @@ def test_thresholds_are_config():
     assert bn.evaluate(_obs(grip=(1.2, 0.75, 0.43))).values()["gripper_at_block"]
 
 
+def test_lead_lets_the_zone_be_entered_ahead_along_the_grippers_velocity():
+    def at_block(obs, lead):
+        th = FetchThresholds(tau_reach=0.03, tau_below=0.02, tau_above=0.025, lead=lead)
+        return bool(make_bn(th).evaluate(obs).values()["gripper_at_block"])
+
+    above = _obs(grip=(1.3, 0.75, 0.425 + 0.04))  # 4 cm above the cube's centre: outside the zone
+    above["observation"][20:23] = (0.0, 0.0, -0.01)  # descending 1 cm per env step
+    assert [at_block(above, n) for n in (0, 1, 2)] == [False, False, True]
+    above["observation"][20:23] = (0.0, 0.0, 0.01)  # rising: never enters it
+    assert not at_block(above, 6)
+    with pytest.raises(ValueError, match="lead"):
+        FetchThresholds(lead=-1)
+
+
 def test_wrong_observation_layout_and_action_shape_raise():
     with pytest.raises(ObservationLayoutError, match="25"):
         check_observation({"observation": np.zeros(10), "achieved_goal": np.zeros(3), "desired_goal": np.zeros(3)})

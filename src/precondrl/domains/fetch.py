@@ -96,12 +96,13 @@ class FetchThresholds:
     still: bool = True  # SE: the arm stands still while the fingers close (SlotSpec.still)
     hover: float = 0.0  # targets: the reach leg aims this high above the cube until aligned over it (0: off)
     align: float = 0.02  # targets: xy distance to the cube under which the reach leg aims at the cube itself
+    lead: int = 0  # gripper_at_block also where the gripper, moving on at its velocity, enters the zone within lead steps
 
     def __post_init__(self) -> None:
-        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover") and not v > 0}
-        if bad or self.hover < 0 or self.window < 0:
-            raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window >= 0), got "
-                             f"{bad or {'hover': self.hover, 'window': self.window}}")
+        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover", "lead") and not v > 0}
+        if bad or self.hover < 0 or self.window < 0 or self.lead < 0:
+            raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window, lead >= 0), got "
+                             f"{bad or {'hover': self.hover, 'window': self.window, 'lead': self.lead}}")
         if self.hover > 0 and self.align < self.tau_reach:
             # else the hover point's own zone (tau_reach wide) would pay the leg reward without a switch
             raise ValueError(f"FetchThresholds: align ({self.align}) must be >= tau_reach ({self.tau_reach}) "
@@ -145,8 +146,15 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
     def at_block(g: np.ndarray, b: np.ndarray) -> Any:
         return _in_zone(g - b, th)
 
+    def at_block_ahead(g: np.ndarray, b: np.ndarray, v: np.ndarray) -> Any:
+        return np.logical_or.reduce([_in_zone(g + k * v - b, th) for k in range(th.lead + 1)])
+
+    at_block_pred = Predicate("gripper_at_block", ("gripper_pos", "block_pos"), at_block)
+    if th.lead > 0:
+        states.append(State("gripper_vel", lambda o: _o(o)[..., 20:23], doc="end-effector displacement per env step"))
+        at_block_pred = Predicate("gripper_at_block", ("gripper_pos", "block_pos", "gripper_vel"), at_block_ahead)
     predicates = [
-        Predicate("gripper_at_block", ("gripper_pos", "block_pos"), at_block),
+        at_block_pred,
         Predicate("fingers_open", ("finger_widths",), lambda w: w > th.tau_open),
         Predicate("holding", ("finger_widths", "carried"), lambda w, c: (w < th.tau_closed) & (c < th.tau_carry)),
         Predicate("block_at_goal", ("block_pos", "goal_pos"),
