@@ -52,13 +52,13 @@ def _zone(env_config: dict[str, Any] | None) -> dict[str, Any]:
     return {k: (env_config or {}).get(k) for k in CAPTURE}
 
 
-def baseline_zone(text: str, seeds: list[int]) -> str:
+def baseline_zone(text: str) -> str:
     """``text`` (the suite) with capture-w15 as the fetch-pick-place baseline cell's ``eval_env_set``."""
     cell = re.compile(r'(\[\[cells\]\]\nenv = "fetch-pick-place"\nmethod = "baseline"\nseeds = \[[0-9, ]*\]\n'
                       r'steps = [0-9_]+\n)((?:eval_env_set = .*\n)?)')
     m = cell.search(text)
     if m is None:
-        raise SystemExit(f"{SUITE}: no fetch-pick-place baseline cell with seeds {seeds} and steps to add the zone to")
+        raise SystemExit(f"{SUITE}: no fetch-pick-place baseline cell (seeds, then steps) to add the zone to")
     zone = ", ".join(f"{k} = {v}" for k, v in CAPTURE.items())
     return text[:m.start()] + m.group(1) + f"eval_env_set = {{ {zone} }}\n" + text[m.end():]
 
@@ -91,7 +91,7 @@ def copy_baseline(src: Path, dest: Path, seed: int) -> None:
         print(f"the baseline cell keeps the default evaluation until seeds {missing} are evaluated under the zone too: "
               "do not commit a row that mixes them")
     else:
-        SUITE.write_text(baseline_zone(SUITE.read_text(), seeds))
+        SUITE.write_text(baseline_zone(SUITE.read_text()))
 
 
 def main() -> None:

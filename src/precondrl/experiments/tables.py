@@ -369,7 +369,8 @@ def speedups(curves: dict[str, dict[str, Any]], fraction: float = 0.8,
 
 def _plot_method(ax: Any, env_id: str, method: str, c: dict[str, Any], **kw: Any) -> None:
     x, m, sd = np.array(c["steps"]), np.array(c["mean"]), np.array(c["std"])
-    line = ax.plot(x, m, label=kw.pop("label", f"{_label(env_id, method)} ({c['n_seeds']} seed{'s' * (c['n_seeds'] != 1)})"), **kw)[0]
+    n = c["n_seeds"]
+    line = ax.plot(x, m, label=kw.pop("label", f"{_label(env_id, method)} ({n} seed{'s' if n != 1 else ''})"), **kw)[0]
     ax.fill_between(x, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), alpha=0.2 if not kw else 0.08,
                     color=line.get_color())
 
