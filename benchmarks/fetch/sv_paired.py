@@ -36,6 +36,10 @@ ZONES: dict[str, fetch.FetchThresholds] = {
 ZONES.update({f"{k}-w15": dataclasses.replace(v, window=15) for k, v in list(ZONES.items())})
 # the capture zone also entered ahead: where the gripper, moving on at its velocity, reaches it within LEAD steps
 ZONES.update({f"capture-w15-lead{n}": dataclasses.replace(ZONES["capture-w15"], lead=n) for n in (3, 6)})
+# ... where SV still closes on its own only inside the zone itself (grasp's fire_when): the ahead zone only lets
+# the policy's own early closings pass
+ZONES.update({f"capture-w15-lead{n}-inzone": dataclasses.replace(ZONES["capture-w15"], lead=n, autofire_ahead=False)
+              for n in (2, 3, 6)})
 
 
 def main() -> None:

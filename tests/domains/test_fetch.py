@@ -53,6 +53,17 @@ def test_lead_lets_the_zone_be_entered_ahead_along_the_grippers_velocity():
         FetchThresholds(lead=-1)
 
 
+def test_autofire_ahead_off_keeps_the_verifiers_own_closings_inside_the_zone():
+    th = FetchThresholds(tau_reach=0.03, tau_below=0.02, tau_above=0.025, lead=2, autofire_ahead=False)
+    bn = make_bn(th)
+    above = _obs(grip=(1.3, 0.75, 0.425 + 0.04))
+    above["observation"][20:23] = (0.0, 0.0, -0.01)
+    ev = bn.evaluate(above)
+    assert ev.values()["gripper_at_block"] and not ev.values()["gripper_in_zone"]
+    assert ev.legal[0] and not ev.fireable[0]  # a request passes; SV does not close here on its own
+    assert "gripper_in_zone" not in make_bn(FetchThresholds(lead=2)).predicate_names
+
+
 def test_wrong_observation_layout_and_action_shape_raise():
     with pytest.raises(ObservationLayoutError, match="25"):
         check_observation({"observation": np.zeros(10), "achieved_goal": np.zeros(3), "desired_goal": np.zeros(3)})

@@ -266,11 +266,51 @@ def test_wrappers_record_their_own_arguments_by_reference(tmp_path):
     assert remade_sv.tracer is tracer and remade_sv.bn is bn
 
 
-def test_compound_slot_gate_refuses_a_fire_when_it_would_ignore():
-    from precondrl.placements.compound import SlotGate, SlotSpec
+class _Slide(gym.Env[np.ndarray, np.ndarray]):
+    """A gripper sliding from x = 1 towards 0 by 0.05 a step; action (dx, grip), grip < 0 closes."""
 
-    with pytest.raises(BNValidationError, match="fire_when"):
-        SlotGate(key_door_bn(pickup_fire_when="door_open"), SlotSpec("pickup_key", index=0))
+    observation_space = gym.spaces.Box(-2.0, 2.0, shape=(2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.closed = 1.0, 0.0
+        return np.array([self.x, self.closed], dtype=np.float32), {}
+
+    def step(self, action):
+        self.x -= 0.05
+        self.closed = float(action[1] < 0)
+        return np.array([self.x, self.closed], dtype=np.float32), 0.0, False, False, {}
+
+
+def _slide_bn(fire_when):
+    return PreconditionBN(n_actions=2, states=[State("x", lambda o: o[..., 0]), State("c", lambda o: o[..., 1])],
+                          predicates=[Predicate("near", ("x",), lambda x: np.abs(x) < 0.32),
+                                      Predicate("at", ("x",), lambda x: np.abs(x) < 0.12),
+                                      Predicate("closed", ("c",), lambda c: c > 0.5)],
+                          structural=[StructuralAction("grasp", 1, "near & ~closed", fire_when=fire_when)],
+                          navigation=(0,))
+
+
+def _first_close(env, grip=1.0, steps=20):
+    """Slide with the policy's grip value; the step and event kind of the first closing."""
+    env.reset(seed=0)
+    for t in range(steps):
+        _, _, _, _, info = env.step(np.array([0.0, grip], dtype=np.float32)[: env.action_space.shape[0]])
+        if info["precond"]["executed_action"][1] < 0:
+            return t, info["precond"]["event"].kind
+    return None, None
+
+
+def test_compound_fire_when_holds_back_the_verifiers_initiative_only():
+    from precondrl.placements.compound import CompoundEnforcer, CompoundVerifier, SlotSpec
+
+    slot = SlotSpec("grasp", index=1, hold="closed")
+    # step t decides on x = 1 - 0.05 t: 'near' from t = 14 (x = 0.3), 'at' from t = 18 (x = 0.1)
+    assert _first_close(CompoundVerifier(_Slide(), _slide_bn(None), slot)) == (14, "autofired")
+    assert _first_close(CompoundVerifier(_Slide(), _slide_bn("at"), slot)) == (18, "autofired")
+    assert _first_close(CompoundVerifier(_Slide(), _slide_bn("at"), slot), grip=-1.0) == (14, "fired")  # a request passes
+    assert _first_close(CompoundEnforcer(_Slide(), _slide_bn("at"), slot)) == (14, "autofired")  # SE ignores fire_when
 
 
 # -- SV on a BN without a no-op action

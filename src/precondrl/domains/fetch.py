@@ -33,6 +33,9 @@ Predicates:
   (the paper writes gripper_z > block_z; at a grasp the gripper centre sits about 2 mm *below* the cube
   centre, so the comparison gets a small tolerance, and an upper bound so that "above the cube" means
   "between the fingers' reach");
+  With ``lead`` = n > 0 it also holds where the gripper, moving on at its velocity (``gripper_vel``,
+  a 6th state), enters that zone within n steps; with ``autofire_ahead=False`` the zone itself is a
+  further predicate ``gripper_in_zone``, the grasp's ``fire_when`` (SV closes on its own only there);
 * ``fingers_open`` = finger widths > tau_open;
 * ``holding`` = finger widths < tau_closed and carried < tau_carry (eq. in section 3.1);
 * ``block_at_goal`` = ||block - goal|| < tau_goal (0.05, the env's own success threshold).
@@ -97,9 +100,12 @@ class FetchThresholds:
     hover: float = 0.0  # targets: the reach leg aims this high above the cube until aligned over it (0: off)
     align: float = 0.02  # targets: xy distance to the cube under which the reach leg aims at the cube itself
     lead: int = 0  # gripper_at_block also where the gripper, moving on at its velocity, enters the zone within lead steps
+    # with lead > 0 and autofire_ahead False, SV closes on its own only inside the zone itself (predicate
+    # gripper_in_zone, grasp's fire_when); a request ahead of the zone still passes
+    autofire_ahead: bool = True
 
     def __post_init__(self) -> None:
-        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover", "lead") and not v > 0}
+        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover", "lead", "autofire_ahead") and not v > 0}
         if bad or self.hover < 0 or self.window < 0 or self.lead < 0:
             raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window, lead >= 0), got "
                              f"{bad or {'hover': self.hover, 'window': self.window, 'lead': self.lead}}")
@@ -153,8 +159,10 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
     if th.lead > 0:
         states.append(State("gripper_vel", lambda o: _o(o)[..., 20:23], doc="end-effector displacement per env step"))
         at_block_pred = Predicate("gripper_at_block", ("gripper_pos", "block_pos", "gripper_vel"), at_block_ahead)
+    in_zone = th.lead > 0 and not th.autofire_ahead
     predicates = [
         at_block_pred,
+        *([Predicate("gripper_in_zone", ("gripper_pos", "block_pos"), at_block)] if in_zone else []),
         Predicate("fingers_open", ("finger_widths",), lambda w: w > th.tau_open),
         Predicate("holding", ("finger_widths", "carried"), lambda w, c: (w < th.tau_closed) & (c < th.tau_carry)),
         Predicate("block_at_goal", ("block_pos", "goal_pos"),
@@ -172,7 +180,8 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
         states=states,
         predicates=predicates,
         subgoals=subgoals,
-        structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped", effect="holding")],
+        structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped", effect="holding",
+                                     fire_when="gripper_in_zone" if in_zone else None)],
         navigation=(0,),
         action_names=("move", "grasp"),
     )

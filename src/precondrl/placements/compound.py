@@ -7,7 +7,8 @@ entry it drives and with which values.
 
 The slot gate (shared by SV, SE and the labels of SL), evaluated every step:
 
-1. the structural rule holds (GRASP legal)        -> fire (close), open a window of ``window`` steps;
+1. the structural rule holds (GRASP legal)        -> fire (close), open a window of ``window`` steps
+   (SV with a ``fire_when``: only on the policy's request, during a firing, or where ``fire_when`` holds);
 2. ``hold`` holds (e.g. ``holding``)              -> keep firing (keep the gripper closed);
 3. the window is open and ``keep`` holds          -> keep firing (fingers still closing on the block);
 4. otherwise                                      -> idle value (open).
@@ -68,9 +69,17 @@ class SlotSpec:
 
 
 class SlotGate:
-    """The per-step slot decision; holds the window counter (reset it on env reset)."""
+    """The per-step slot decision; holds the window counter (reset it on env reset).
 
-    def __init__(self, bn: PreconditionBN, slot: SlotSpec) -> None:
+    Args:
+        bn: the BN whose structural action ``slot.structural`` drives the slot.
+        slot: which action entry, with which values, hold and keep conditions.
+        fire_when: read the action's ``fire_when`` condition (SV): where the rule holds but
+            ``fire_when`` does not, the gate fires only on the policy's request (``decide(ev, asked=True)``)
+            or to continue a firing under way, never on its own initiative. SE and SL's labels ignore it.
+    """
+
+    def __init__(self, bn: PreconditionBN, slot: SlotSpec, *, fire_when: bool = False) -> None:
         names = [sa.name for sa in bn.structural]
         if slot.structural not in names:
             raise BNValidationError(f"SlotSpec names structural action {slot.structural!r}; the BN has {names}")
@@ -78,9 +87,7 @@ class SlotGate:
             raise BNValidationError(f"SlotSpec.window must be >= 0, got {slot.window}")
         self.bn, self.slot = bn, slot
         self.i = names.index(slot.structural)
-        if bn.fire_rules[self.i] is not None:
-            raise BNValidationError(f"structural action {slot.structural!r} has a fire_when condition, which the "
-                                    "compound slot gate does not read; express it in SlotSpec's hold/keep or in the rule")
+        self.fire_when = fire_when and bn.fire_rules[self.i] is not None
         self.hold = parse_rule(slot.hold)
         self.keep = parse_rule(slot.keep)
         known = set(bn.predicate_names) | set(bn.subgoal_names)
@@ -95,9 +102,12 @@ class SlotGate:
         """Close the window (a new episode starts with no firing to extend)."""
         self.timer = 0
 
-    def decide(self, ev: Evaluation) -> tuple[bool, str]:
-        """(fire?, reason) with reason in ``rule``, ``hold``, ``window``, ``idle``; advances the window."""
-        if ev.legal[self.i]:
+    def decide(self, ev: Evaluation, asked: bool = False) -> tuple[bool, str]:
+        """(fire?, reason) with reason in ``rule``, ``hold``, ``window``, ``idle``; advances the window.
+
+        ``asked``: the policy requests the firing (read only with ``fire_when``).
+        """
+        if ev.legal[self.i] and (not self.fire_when or asked or self.timer > 0 or ev.fireable[self.i]):
             self.timer = self.slot.window
             return True, "rule"
         values = ev.values()
@@ -124,6 +134,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
     """
 
     placement = "observe"
+    reads_fire_when = False  # whether the slot gate reads the action's fire_when (SV's initiative)
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
                  tracer: Tracer | None = None) -> None:
@@ -138,7 +149,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         if not 0 <= slot.index < space.shape[0]:
             raise ActionSpaceMismatchError(f"slot index {slot.index} is out of range for action space {space}")
         self.bn, self.slot, self.tracer = bn, slot, tracer
-        self.gate = SlotGate(bn, slot)
+        self.gate = SlotGate(bn, slot, fire_when=self.reads_fire_when)
         self._tracker = bn.new_tracker()
         self._ev: Evaluation | None = None
         self._step, self._episode = 0, -1
@@ -203,7 +214,8 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         ev = self._ev
         if ev is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        allowed, reason = self.gate.decide(ev)
+        asked = self.gate.fire_when and self.slot.fires(float(self._check(action, self._full_dim)[self.slot.index]))
+        allowed, reason = self.gate.decide(ev, asked)
         executed, kind = self.to_env_action(action, allowed, reason)
         fires = self.slot.fires(float(executed[self.slot.index]))
         self.episode_counts["slot_fire_steps"] += int(fires)
@@ -236,9 +248,14 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
 
 
 class CompoundVerifier(CompoundObserver):
-    """SV on a compound action: the trained policy's slot value is overridden by the slot gate."""
+    """SV on a compound action: the trained policy's slot value is overridden by the slot gate.
+
+    Where the BN gives the slot's action a ``fire_when`` condition, the gate fires on its own
+    initiative only where that holds too; a request passes wherever the rule holds.
+    """
 
     placement = "sv"
+    reads_fire_when = True
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         """The policy's action with the slot set by the gate, and the event kind (a block, or a firing's start)."""
