@@ -40,6 +40,8 @@ ZONES.update({f"capture-w15-lead{n}": dataclasses.replace(ZONES["capture-w15"], 
 # the policy's own early closings pass
 ZONES.update({f"capture-w15-lead{n}-inzone": dataclasses.replace(ZONES["capture-w15"], lead=n, autofire_ahead=False)
               for n in (2, 3, 6)})
+# ... and SV lets the policy open the fingers on a held cube (a release is no structural action)
+ZONES["capture-w15-release"] = dataclasses.replace(ZONES["capture-w15"], sv_release=True)
 
 
 def main() -> None:

@@ -361,3 +361,17 @@ def test_sv_fallbacks_that_cannot_work_are_refused_with_the_fix():
     env.reset(seed=0)
     with pytest.raises(InvalidActionError, match="structural action"):
         env.step(TOGGLE)
+
+
+def test_compound_verifier_lets_the_policy_release_only_with_release():
+    from precondrl.placements.compound import CompoundVerifier, SlotSpec
+
+    def opened_after_closing(release):
+        env = CompoundVerifier(_Slide(), _slide_bn(None), SlotSpec("grasp", index=1, hold="closed", release=release))
+        env.reset(seed=0)
+        for _ in range(16):  # auto-fired at step 14: closed, so only ``hold`` keeps firing
+            env.step(np.array([0.0, -1.0], dtype=np.float32))
+        _, _, _, _, info = env.step(np.array([0.0, 1.0], dtype=np.float32))  # the policy asks to open
+        return info["precond"]["executed_action"][1] > 0
+
+    assert opened_after_closing(True) and not opened_after_closing(False)

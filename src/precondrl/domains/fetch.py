@@ -103,9 +103,11 @@ class FetchThresholds:
     # with lead > 0 and autofire_ahead False, SV closes on its own only inside the zone itself (predicate
     # gripper_in_zone, grasp's fire_when); a request ahead of the zone still passes
     autofire_ahead: bool = True
+    sv_release: bool = False  # SV: the policy may open the fingers on a held cube (SlotSpec.release)
 
     def __post_init__(self) -> None:
-        bad = {k: v for k, v in vars(self).items() if k not in ("window", "still", "hover", "lead", "autofire_ahead") and not v > 0}
+        flags = ("window", "still", "hover", "lead", "autofire_ahead", "sv_release")
+        bad = {k: v for k, v in vars(self).items() if k not in flags and not v > 0}
         if bad or self.hover < 0 or self.window < 0 or self.lead < 0:
             raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window, lead >= 0), got "
                              f"{bad or {'hover': self.hover, 'window': self.window, 'lead': self.lead}}")
@@ -191,7 +193,7 @@ def make_slot(th: FetchThresholds | None = None) -> SlotSpec:
     """The gripper slot: -1 closes, +1 opens; kept closed while holding and inside the grasp window."""
     th = th or FetchThresholds()
     return SlotSpec("grasp", GRIPPER, fire_value=-1.0, idle_value=1.0, hold="holding", keep="reached",
-                    window=th.window, still=th.still)
+                    window=th.window, still=th.still, release=th.sv_release)
 
 
 class _CheckedLayout(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):

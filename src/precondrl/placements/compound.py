@@ -52,6 +52,8 @@ class SlotSpec:
         still: under SE, the motion entries are zeroed while a firing is under way (rule or window,
             not hold): the end-effector stands still while the fingers close, as a grasp primitive
             does; the policy's motion resumes once ``hold`` holds.
+        release: under SV, a policy that asks for the idle value while only ``hold`` keeps the slot
+            firing gets it (letting go is no structural action); False: the gate holds on.
     """
 
     structural: str
@@ -62,6 +64,7 @@ class SlotSpec:
     keep: str = "false"
     window: int = 0
     still: bool = False
+    release: bool = False
 
     def fires(self, value: float) -> bool:
         """Whether a policy's slot value asks for the structural action (closer to fire than idle)."""
@@ -261,6 +264,8 @@ class CompoundVerifier(CompoundObserver):
         """The policy's action with the slot set by the gate, and the event kind (a block, or a firing's start)."""
         a = self._check(action, self._full_dim).copy()
         asked = self.slot.fires(float(a[self.slot.index]))
+        if reason == "hold" and self.slot.release and not asked:
+            allowed = False  # the policy lets go of what it holds
         a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
         if allowed and not self._firing:
             return a, "fired" if asked else "autofired"
