@@ -1,6 +1,8 @@
-"""One Fetch episode, step by step, under the baseline and under SV (capture-w15), on the same reset seed.
+"""One Fetch episode, step by step, under the baseline and under SV, on the same reset seed.
 
-Usage: python benchmarks/fetch/sv_episode.py RUN_DIR RESET_SEED
+Usage: python benchmarks/fetch/sv_episode.py RUN_DIR RESET_SEED [ZONE]
+
+ZONE names SV's grasp zone in ``sv_paired.ZONES`` (default capture-w15).
 
 Per step: the cube relative to the gripper (cm, before the step), the finger opening (cm), the
 cube's height (m), the policy's gripper value and SV's event (blocked / fired / autofired). Used to
@@ -14,9 +16,9 @@ from sv_paired import ZONES
 from precondrl.domains import fetch
 from precondrl.experiments.runs import load_agent
 
-run, seed = sys.argv[1], int(sys.argv[2])
+run, seed, zone = sys.argv[1], int(sys.argv[2]), (sys.argv[3:] or ["capture-w15"])[0]
 agent, _ = load_agent(run, "sv")
-for name, env in (("baseline", fetch.make_env("baseline")), ("sv", fetch.make_env("sv", thresholds=ZONES["capture-w15"]))):
+for name, env in (("baseline", fetch.make_env("baseline")), ("sv", fetch.make_env("sv", thresholds=ZONES[zone]))):
     print("==", name)
     for t, (obs, a, _, info) in enumerate(episode_steps(agent, env, seed)):
         o, ev = obs["observation"], info.get("precond", {}).get("event")

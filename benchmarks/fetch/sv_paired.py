@@ -42,6 +42,10 @@ ZONES.update({f"capture-w15-lead{n}-inzone": dataclasses.replace(ZONES["capture-
               for n in (2, 3, 6)})
 # ... and SV lets the policy open the fingers on a held cube (a release is no structural action)
 ZONES["capture-w15-release"] = dataclasses.replace(ZONES["capture-w15"], sv_release=True)
+# ... SV never closes on its own on a cube already in the goal (grasp's fire_when ~block_at_goal), with and
+# without the release: a cube the policy let go in the goal is not grasped again by SV
+ZONES["capture-w15-atgoal"] = dataclasses.replace(ZONES["capture-w15"], autofire_at_goal=False)
+ZONES["capture-w15-release-atgoal"] = dataclasses.replace(ZONES["capture-w15-release"], autofire_at_goal=False)
 
 
 def main() -> None:

@@ -64,6 +64,18 @@ def test_autofire_ahead_off_keeps_the_verifiers_own_closings_inside_the_zone():
     assert "gripper_in_zone" not in make_bn(FetchThresholds(lead=2)).predicate_names
 
 
+def test_autofire_at_goal_off_keeps_the_verifier_from_closing_on_a_cube_in_the_goal():
+    obs = _obs(grip=(1.3, 0.75, 0.425))  # at the cube, fingers open: the rule holds
+    obs["desired_goal"][:] = obs["observation"][3:6]  # ... and the cube lies in the goal
+    for th in (FetchThresholds(autofire_at_goal=False),
+               FetchThresholds(lead=2, autofire_ahead=False, autofire_at_goal=False)):
+        ev = make_bn(th).evaluate(obs)
+        assert ev.legal[0] and not ev.fireable[0]  # a request passes; SV does not close here on its own
+    obs["desired_goal"][2] += 0.2  # the goal elsewhere: SV may close
+    assert make_bn(FetchThresholds(autofire_at_goal=False)).evaluate(obs).fireable[0]
+    assert make_bn(FetchThresholds()).structural[0].fire_when is None
+
+
 def test_wrong_observation_layout_and_action_shape_raise():
     with pytest.raises(ObservationLayoutError, match="25"):
         check_observation({"observation": np.zeros(10), "achieved_goal": np.zeros(3), "desired_goal": np.zeros(3)})

@@ -375,3 +375,18 @@ def test_compound_verifier_lets_the_policy_release_only_with_release():
         return info["precond"]["executed_action"][1] > 0
 
     assert opened_after_closing(True) and not opened_after_closing(False)
+
+
+def test_a_release_ends_the_firing_so_the_window_does_not_close_again():
+    from precondrl.placements.compound import CompoundVerifier, SlotSpec
+
+    bn = PreconditionBN(n_actions=2, states=[State("x", lambda o: o[..., 0]), State("c", lambda o: o[..., 1])],
+                        predicates=[Predicate("near", ("x",), lambda x: np.abs(x) < 0.32),
+                                    Predicate("early", ("x",), lambda x: x > 0.17),
+                                    Predicate("closed", ("c",), lambda c: c > 0.5)],
+                        structural=[StructuralAction("grasp", 1, "near & early & ~closed")], navigation=(0,))
+    env = CompoundVerifier(_Slide(), bn, SlotSpec("grasp", index=1, hold="closed", keep="near", window=10, release=True))
+    env.reset(seed=0)
+    grips = [1.0] * 14 + [-1.0, -1.0, 1.0, 1.0, 1.0]  # closes at step 14 (x = 0.3), lets go at 16 (x = 0.2)
+    executed = [env.step(np.array([0.0, g], dtype=np.float32))[4]["precond"]["executed_action"][1] for g in grips]
+    assert executed[14:] == [-1.0, -1.0, 1.0, 1.0, 1.0]  # the rule no longer holds at 17: the window stays shut

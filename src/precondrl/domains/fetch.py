@@ -36,6 +36,8 @@ Predicates:
   With ``lead`` = n > 0 it also holds where the gripper, moving on at its velocity (``gripper_vel``,
   a 6th state), enters that zone within n steps; with ``autofire_ahead=False`` the zone itself is a
   further predicate ``gripper_in_zone``, the grasp's ``fire_when`` (SV closes on its own only there);
+  with ``autofire_at_goal=False`` the grasp's ``fire_when`` also asks ``~block_at_goal`` (SV does not close
+  on its own on a cube that already lies in the goal);
 * ``fingers_open`` = finger widths > tau_open;
 * ``holding`` = finger widths < tau_closed and carried < tau_carry (eq. in section 3.1);
 * ``block_at_goal`` = ||block - goal|| < tau_goal (0.05, the env's own success threshold).
@@ -104,9 +106,12 @@ class FetchThresholds:
     # gripper_in_zone, grasp's fire_when); a request ahead of the zone still passes
     autofire_ahead: bool = True
     sv_release: bool = False  # SV: the policy may open the fingers on a held cube (SlotSpec.release)
+    # False: SV does not close on its own on a cube already in the goal (grasp's fire_when adds ~block_at_goal);
+    # a request there still passes
+    autofire_at_goal: bool = True
 
     def __post_init__(self) -> None:
-        flags = ("window", "still", "hover", "lead", "autofire_ahead", "sv_release")
+        flags = ("window", "still", "hover", "lead", "autofire_ahead", "sv_release", "autofire_at_goal")
         bad = {k: v for k, v in vars(self).items() if k not in flags and not v > 0}
         if bad or self.hover < 0 or self.window < 0 or self.lead < 0:
             raise ValueError(f"FetchThresholds: thresholds must be positive (hover, window, lead >= 0), got "
@@ -183,10 +188,16 @@ def make_bn(th: FetchThresholds | None = None) -> PreconditionBN:
         predicates=predicates,
         subgoals=subgoals,
         structural=[StructuralAction("grasp", 1, "fingers_open & ~holding & reached", serves="grasped", effect="holding",
-                                     fire_when="gripper_in_zone" if in_zone else None)],
+                                     fire_when=_grasp_fire_when(in_zone, th.autofire_at_goal))],
         navigation=(0,),
         action_names=("move", "grasp"),
     )
+
+
+def _grasp_fire_when(in_zone: bool, at_goal: bool) -> str | None:
+    """The grasp's ``fire_when``: where SV may close on its own (None: wherever the rule holds)."""
+    parts = (["gripper_in_zone"] if in_zone else []) + ([] if at_goal else ["~block_at_goal"])
+    return " & ".join(parts) or None
 
 
 def make_slot(th: FetchThresholds | None = None) -> SlotSpec:

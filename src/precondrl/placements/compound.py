@@ -9,7 +9,8 @@ The slot gate (shared by SV, SE and the labels of SL), evaluated every step:
 
 1. the structural rule holds (GRASP legal)        -> fire (close), open a window of ``window`` steps
    (SV with a ``fire_when``: only on the policy's request, during a firing, or where ``fire_when`` holds);
-2. ``hold`` holds (e.g. ``holding``)              -> keep firing (keep the gripper closed);
+2. ``hold`` holds (e.g. ``holding``)              -> keep firing (keep the gripper closed)
+   (SV with ``release``: unless the policy asks for the idle value; that ends the firing and its window);
 3. the window is open and ``keep`` holds          -> keep firing (fingers still closing on the block);
 4. otherwise                                      -> idle value (open).
 
@@ -53,7 +54,8 @@ class SlotSpec:
             not hold): the end-effector stands still while the fingers close, as a grasp primitive
             does; the policy's motion resumes once ``hold`` holds.
         release: under SV, a policy that asks for the idle value while only ``hold`` keeps the slot
-            firing gets it (letting go is no structural action); False: the gate holds on.
+            firing gets it (letting go is no structural action), and the firing's window closes, so
+            the gate does not close again on its own until the rule holds anew; False: the gate holds on.
     """
 
     structural: str
@@ -77,12 +79,13 @@ class SlotGate:
     Args:
         bn: the BN whose structural action ``slot.structural`` drives the slot.
         slot: which action entry, with which values, hold and keep conditions.
-        fire_when: read the action's ``fire_when`` condition (SV): where the rule holds but
-            ``fire_when`` does not, the gate fires only on the policy's request (``decide(ev, asked=True)``)
-            or to continue a firing under way, never on its own initiative. SE and SL's labels ignore it.
+        verifier: the gate serves SV, whose policy sets the slot too (``decide(ev, asked)``). It reads
+            the action's ``fire_when``: where the rule holds but ``fire_when`` does not, the gate fires
+            only on the policy's request or to continue a firing under way, never on its own initiative;
+            and the slot's ``release``. SE and SL's labels read neither.
     """
 
-    def __init__(self, bn: PreconditionBN, slot: SlotSpec, *, fire_when: bool = False) -> None:
+    def __init__(self, bn: PreconditionBN, slot: SlotSpec, *, verifier: bool = False) -> None:
         names = [sa.name for sa in bn.structural]
         if slot.structural not in names:
             raise BNValidationError(f"SlotSpec names structural action {slot.structural!r}; the BN has {names}")
@@ -90,7 +93,9 @@ class SlotGate:
             raise BNValidationError(f"SlotSpec.window must be >= 0, got {slot.window}")
         self.bn, self.slot = bn, slot
         self.i = names.index(slot.structural)
-        self.fire_when = fire_when and bn.fire_rules[self.i] is not None
+        self.fire_when = verifier and bn.fire_rules[self.i] is not None
+        self.release = verifier and slot.release
+        self.reads_request = self.fire_when or self.release  # whether decide reads ``asked``
         self.hold = parse_rule(slot.hold)
         self.keep = parse_rule(slot.keep)
         known = set(bn.predicate_names) | set(bn.subgoal_names)
@@ -106,15 +111,18 @@ class SlotGate:
         self.timer = 0
 
     def decide(self, ev: Evaluation, asked: bool = False) -> tuple[bool, str]:
-        """(fire?, reason) with reason in ``rule``, ``hold``, ``window``, ``idle``; advances the window.
+        """(fire?, reason) with reason in ``rule``, ``hold``, ``release``, ``window``, ``idle``; advances the window.
 
-        ``asked``: the policy requests the firing (read only with ``fire_when``).
+        ``asked``: the policy requests the firing (read only by a verifier's gate, see ``reads_request``).
         """
         if ev.legal[self.i] and (not self.fire_when or asked or self.timer > 0 or ev.fireable[self.i]):
             self.timer = self.slot.window
             return True, "rule"
         values = ev.values()
         if self.hold.evaluate(values):
+            if self.release and not asked:  # the policy lets go of what it holds
+                self.timer = 0
+                return False, "release"
             return True, "hold"
         if self.timer > 0 and self.keep.evaluate(values):
             self.timer -= 1
@@ -137,7 +145,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
     """
 
     placement = "observe"
-    reads_fire_when = False  # whether the slot gate reads the action's fire_when (SV's initiative)
+    verifier = False  # whether the policy sets the slot too (SV): the gate reads fire_when and release
 
     def __init__(self, env: gym.Env[Any, Any], bn: PreconditionBN, slot: SlotSpec, *,
                  tracer: Tracer | None = None) -> None:
@@ -152,7 +160,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         if not 0 <= slot.index < space.shape[0]:
             raise ActionSpaceMismatchError(f"slot index {slot.index} is out of range for action space {space}")
         self.bn, self.slot, self.tracer = bn, slot, tracer
-        self.gate = SlotGate(bn, slot, fire_when=self.reads_fire_when)
+        self.gate = SlotGate(bn, slot, verifier=self.verifier)
         self._tracker = bn.new_tracker()
         self._ev: Evaluation | None = None
         self._step, self._episode = 0, -1
@@ -217,7 +225,7 @@ class CompoundObserver(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         ev = self._ev
         if ev is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        asked = self.gate.fire_when and self.slot.fires(float(self._check(action, self._full_dim)[self.slot.index]))
+        asked = self.gate.reads_request and self.slot.fires(float(self._check(action, self._full_dim)[self.slot.index]))
         allowed, reason = self.gate.decide(ev, asked)
         executed, kind = self.to_env_action(action, allowed, reason)
         fires = self.slot.fires(float(executed[self.slot.index]))
@@ -258,14 +266,12 @@ class CompoundVerifier(CompoundObserver):
     """
 
     placement = "sv"
-    reads_fire_when = True
+    verifier = True
 
     def to_env_action(self, action: Any, allowed: bool, reason: str) -> tuple[np.ndarray, str | None]:
         """The policy's action with the slot set by the gate, and the event kind (a block, or a firing's start)."""
         a = self._check(action, self._full_dim).copy()
         asked = self.slot.fires(float(a[self.slot.index]))
-        if reason == "hold" and self.slot.release and not asked:
-            allowed = False  # the policy lets go of what it holds
         a[self.slot.index] = self.slot.fire_value if allowed else self.slot.idle_value
         if allowed and not self._firing:
             return a, "fired" if asked else "autofired"
