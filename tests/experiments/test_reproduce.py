@@ -150,7 +150,7 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
         rows.setdefault(c.row, []).append(c.seed)
     assert rows == {("", MG, "baseline"): [0, 1, 2], ("", MG, "se"): [0, 1, 2], ("", MG, "sl"): [0, 1, 2],
                     ("", MG, "maskable_ppo"): [0, 1, 2], ("", "fetch-pick-place", "baseline"): [0, 1, 2],
-                    ("", "fetch-pick-place", "se"): [0, 1, 2], ("", "fetch-pick-place", "sl"): [0, 1],
+                    ("", "fetch-pick-place", "se"): [0, 1, 2], ("", "fetch-pick-place", "sl"): [0, 1, 2],
                     ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
                     ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
                     ("", "astoria-taxi", "sv"): [0, 1, 2], ("", "astoria-taxi", "se"): [0, 1, 2],
