@@ -222,9 +222,10 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
     ("minigrid_om.sh", ["se:0:500000", "sl:2:1000000"], {}, [f"{MG}/se-s0", f"{MG}/sl-s2"]),
     ("minigrid_om.sh", ["baseline:2:10000000"], {"TRAIN_ARGS": "--set async_rollout=true --set checkpoint_every=100"},
      [f"{MG}/baseline-s2"]),
-    ("fetch_variant.sh", ["deep-utd2-ln-ebp-rank", "baseline:1:300000", "sl_targets:0:60000"],
-     {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/baseline-s1", "fetch-pick-place/sl_targets-s0"]),
-    ("fetch_capture.sh", ["se:0:150000", "sl:0:150000"], {}, ["fetch-pick-place/se-s0", "fetch-pick-place/sl-s0"]),
+    ("fetch_variant.sh", ["deep-utd2-ln-ebp-rank", "se_targets:1:60000", "sl_targets:0:60000"],
+     {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/se_targets-s1", "fetch-pick-place/sl_targets-s0"]),
+    ("fetch_capture.sh", ["se:0:150000", "sl:0:150000", "baseline:1:300000"], {},
+     ["fetch-pick-place/se-s0", "fetch-pick-place/sl-s0", "fetch-pick-place/baseline-s1"]),
     ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl-s1", "astoria-taxi/sv-s2"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
