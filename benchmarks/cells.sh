@@ -2,9 +2,10 @@
 # Train + evaluate benchmark cells; the exact commands behind benchmarks/results/ENV.
 # Resumable: a finished cell is skipped, an interrupted one resumes from its checkpoint.
 # Usage: bash benchmarks/cells.sh ENV PLACEMENT:SEED:STEPS...   e.g. bash benchmarks/cells.sh fetch-pick-place se:0:100000
-# Run dirs (with checkpoints) live in $RUNS/ENV (default runs); result files are copied to
+# Run dirs (with checkpoints) are $RUNS/ENV/METHOD-sSEED (default runs); result files are copied to
 # $RESULTS/ENV/METHOD-sSEED (default benchmarks/results, the folders precondrl table ENV reads), METHOD being
-# PLACEMENT$METHOD_SUFFIX: the table's name of the cell's method (astoria_taxi.sh sets _vin: se_vin-s0).
+# PLACEMENT$METHOD_SUFFIX: the table's name of the cell's method (astoria_taxi.sh sets _vin: se_vin-s0), as
+# precondrl reproduce names them.
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
 # (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS, extra flags of every
 # evaluation (e.g. --env-set KEY=VALUE: SV's grounding on a baseline's weights) from $EVAL_ARGS; $SV_VARIANTS (default "sv")
@@ -19,7 +20,7 @@ ENV=$1; shift
 RES=${RESULTS:-benchmarks/results}/$ENV
 for cell in "$@"; do
   IFS=: read -r placement seed steps <<<"$cell"
-  run=${RUNS:-runs}/$ENV/$placement-s$seed
+  run=${RUNS:-runs}/$ENV/$placement${METHOD_SUFFIX:-}-s$seed
   dest=$RES/$placement${METHOD_SUFFIX:-}-s$seed
   if [ -f "$run/meta.json" ] && grep -q '"finished": true' "$run/meta.json"; then
     echo "[$(date +%T)] $cell already trained"

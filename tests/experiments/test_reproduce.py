@@ -153,8 +153,8 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
                     ("", "fetch-pick-place", "se"): [0, 1, 2], ("", "fetch-pick-place", "sl"): [0, 1, 2],
                     ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
                     ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
-                    ("", "astoria-taxi", "sv"): [0, 1, 2], ("", "astoria-taxi", "se"): [0, 1, 2],
-                    ("", "astoria-taxi", "sl"): [0, 1, 2]}
+                    ("", "astoria-taxi", "sv_vin"): [0, 1, 2], ("", "astoria-taxi", "se_vin"): [0, 1, 2],
+                    ("", "astoria-taxi", "sl_vin"): [0, 1, 2]}
     assert s.results == "benchmarks/results" and s.banner is None
 
 
@@ -226,7 +226,7 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
      {"EXTRA_SET": "checkpoint_every=10000"}, ["fetch-pick-place/se_targets-s1", "fetch-pick-place/sl_targets-s0"]),
     ("fetch_capture.sh", ["se:0:150000", "sl:0:150000", "baseline:1:300000"], {},
      ["fetch-pick-place/se-s0", "fetch-pick-place/sl-s0", "fetch-pick-place/baseline-s1"]),
-    ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl-s1", "astoria-taxi/sv-s2"]),
+    ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl_vin-s1", "astoria-taxi/sv_vin-s2"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
                                                     keys: list[str]) -> None:

@@ -1,13 +1,14 @@
-"""``precondrl reproduce`` names a cell's result folder after its table row, as the shell scripts do.
+"""``precondrl reproduce`` names a cell's run directory and result folder after its table row, as the shell scripts do.
 
-A taxi cell trained with ``arch = "vin"`` (GoalVIN) is the table's ``se_vin`` row, so its result folder is
+A taxi cell trained with ``arch = "vin"`` (GoalVIN) is the table's ``se_vin`` row, so its folders are
 ``astoria-taxi/se_vin-sSEED`` (``benchmarks/astoria_taxi.sh``'s), never ``se-sSEED``, where the paper's GNN cells
-belong; its run directory keeps the cell's own ``METHOD-sSEED``.
+belong: one suite holds both.
 """
 
 from __future__ import annotations
 
 import io
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -31,10 +32,15 @@ def test_the_result_folder_is_the_table_row(cell: Cell, result_key: str) -> None
     assert cell.key == "/".join(p for p in (cell.group, cell.env, cell.name) if p)
 
 
-def test_a_job_writes_its_results_under_the_row_and_runs_under_the_method(tmp_path: Path) -> None:
-    [job] = rp.plan([Cell("astoria-taxi", "se", 0, 100, VIN)], tmp_path / "runs", tmp_path / "res")
-    assert Path(job.run) == (tmp_path / "runs" / "astoria-taxi" / "se-s0").resolve()
-    assert Path(job.dest) == (tmp_path / "res" / "astoria-taxi" / "se_vin-s0").resolve()
+def test_a_goalvin_and_a_gnn_cell_of_one_placement_and_seed_are_two_rows_with_their_own_folders(tmp_path: Path) -> None:
+    vin, gnn = Cell("astoria-taxi", "se", 0, 100, VIN), Cell("astoria-taxi", "se", 0, 100, {"arch": "metric"})
+    jobs = rp.plan([vin, gnn], tmp_path / "runs", tmp_path / "res")
+    assert [Path(j.run) for j in jobs] == [(tmp_path / "runs" / "astoria-taxi" / n).resolve() for n in ("se_vin-s0", "se-s0")]
+    assert [Path(j.dest) for j in jobs] == [(tmp_path / "res" / "astoria-taxi" / n).resolve() for n in ("se_vin-s0", "se-s0")]
+    assert vin.row != gnn.row
+    cell = '[[cells]]\nenv = "astoria-taxi"\nmethod = "se"\nseed = 0\nsteps = 100\nset = {{ arch = "{}" }}\n'
+    suite = rp.parse_suite(tomllib.loads('name = "both"\n' + cell.format("vin") + cell.format("metric")))
+    assert [c.key for c in suite.cells] == ["astoria-taxi/se_vin-s0", "astoria-taxi/se-s0"]
 
 
 def test_every_committed_paper_cell_is_done(tmp_path: Path) -> None:

@@ -27,9 +27,10 @@ more seeds::
     est_s = 120                          # expected wall seconds on one core (weights the overall ETA)
     group = ""                           # a subfolder of runs/results for a second set of the same cells
 
-A cell's run directory is named ``METHOD-sSEED``, its result folder after the table row it is a seed of
-(:attr:`Cell.table_method`: the taxi's GoalVIN cells, ``arch = "vin"``, are ``se_vin-sSEED`` and so on, as
-``benchmarks/astoria_taxi.sh`` names them). Reading a suite imports no domain (each domain's agent is named in
+A cell's run directory and its result folder are named after the table row it is a seed of, ``ROW-sSEED``
+(:attr:`Cell.table_method`: the method, except that the taxi's GoalVIN cells, ``arch = "vin"``, are ``se_vin-sSEED``
+and so on, as ``benchmarks/astoria_taxi.sh`` names them), so a suite can hold a GoalVIN and a GNN cell of the same
+placement and seed. Reading a suite imports no domain (each domain's agent is named in
 :data:`AGENTS`).
 """
 
@@ -108,12 +109,12 @@ class Cell:
 
     @property
     def name(self) -> str:
-        """``METHOD-sSEED``, the name of the cell's run directory."""
-        return f"{self.method}-s{self.seed}"
+        """``ROW-sSEED`` (ROW: :attr:`table_method`), the name of the cell's run directory and result folder."""
+        return f"{self.table_method}-s{self.seed}"
 
     @property
     def key(self) -> str:
-        """``[GROUP/]ENV/METHOD-sSEED``: the cell's id and where its run directory lives under the run root."""
+        """``[GROUP/]ENV/ROW-sSEED``: the cell's id and where its run directory lives under the run root."""
         return "/".join(p for p in (self.group, self.env, self.name) if p)
 
     @property
@@ -130,12 +131,12 @@ class Cell:
     @property
     def result_key(self) -> str:
         """``[GROUP/]ENV/ROW-sSEED`` (ROW: :attr:`table_method`): where its result files live under the result root."""
-        return "/".join(p for p in (self.group, self.env, f"{self.table_method}-s{self.seed}") if p)
+        return self.key
 
     @property
     def row(self) -> tuple[str, str, str]:
-        """The table row the cell is a seed of: ``(group, env, method)``."""
-        return self.group, self.env, self.method
+        """The table row the cell is a seed of: ``(group, env, table_method)``."""
+        return self.group, self.env, self.table_method
 
     @property
     def placements(self) -> tuple[str, ...]:
@@ -378,7 +379,7 @@ def load_suite(spec: str | Path) -> Suite:
 def select_cells(suite: Suite, env: str | None = None, seeds: int | None = None) -> list[Cell]:
     """The cells to run: those of ``env`` (None: all), at seeds ``0 .. seeds - 1`` of every row (None: as listed).
 
-    A row (group, env, method) run at more seeds than the suite lists repeats its highest listed seed's entry
+    A row (group, env, table method) run at more seeds than the suite lists repeats its highest listed seed's entry
     with the new seed.
 
     Raises:
