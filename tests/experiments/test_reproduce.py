@@ -153,6 +153,7 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
                     ("", "fetch-pick-place", "se"): [0, 1, 2], ("", "fetch-pick-place", "sl"): [0, 1, 2],
                     ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
                     ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
+                    ("", "astoria-taxi", "sv"): [0], ("", "astoria-taxi", "se"): [0],
                     ("", "astoria-taxi", "sv_vin"): [0, 1, 2], ("", "astoria-taxi", "se_vin"): [0, 1, 2],
                     ("", "astoria-taxi", "sl_vin"): [0, 1, 2]}
     assert s.results == "benchmarks/results" and s.banner is None
@@ -184,7 +185,7 @@ def _script_commands(tmp_path: Path, script: str, args: list[str], env: dict[str
     tree = tmp_path / "tree"
     (tree / "benchmarks").mkdir(parents=True, exist_ok=True)
     for name in ("cells.sh", "minigrid_om.sh", "fetch_variant.sh", "fetch_capture.sh", "astoria_taxi.sh",
-                 "astoria_taxi_1m.sh"):
+                 "astoria_taxi_1m.sh", "astoria_taxi_gnn.sh"):
         shutil.copy(ROOT / "benchmarks" / name, tree / "benchmarks" / name)
     fake, log = tmp_path / "fake_python", tmp_path / "argv.jsonl"
     fake.write_text(FAKE_PY.format(python=sys.executable))
@@ -227,6 +228,7 @@ def _suite_commands(keys: list[str]) -> list[dict[str, Any]]:
     ("fetch_capture.sh", ["se:0:150000", "sl:0:150000", "baseline:1:300000"], {},
      ["fetch-pick-place/se-s0", "fetch-pick-place/sl-s0", "fetch-pick-place/baseline-s1"]),
     ("astoria_taxi.sh", ["sl:1:50000", "sv:2:50000"], {}, ["astoria-taxi/sl_vin-s1", "astoria-taxi/sv_vin-s2"]),
+    ("astoria_taxi_gnn.sh", ["se:0:1000000", "sv:0:1000000"], {}, ["astoria-taxi/se-s0", "astoria-taxi/sv-s0"]),
 ])
 def test_paper_cells_run_the_shell_scripts_commands(tmp_path: Path, script: str, args: list[str], env: dict[str, str],
                                                     keys: list[str]) -> None:
