@@ -69,9 +69,10 @@ def table_blocks(env_id: str, rows: list[dict[str, Any]]) -> list[Block]:
             cells += [num(r.get(k), ".3f" if k != "path_ratio" else ".5f") for k in ROUTE_KEYS]
         out_rows.append(cells + paper_cells(beside.get(r["method"])))
     n_ours = len(head) - (6 if route else 3)
-    for m in paper:
-        if m not in beside.values():
-            out_rows.append([method_label(env_id, m) + " (no result yet)"] + ["-"] * (n_ours - 1) + paper_cells(m))
+    at = sum(r.get("setting") == "paper" for r in rows)  # the paper's setups come first: a missing one joins them
+    missing = [[method_label(env_id, m) + " (no result yet)"] + ["-"] * (n_ours - 1) + paper_cells(m)
+               for m in paper if m not in beside.values()]
+    out_rows[at:at] = missing
     n_paper = len(head) - n_ours
     classes = ["", ""] + ["num"] * (n_ours - 2) + ["num paper"] * n_paper
     caption = (f"{env_id}: ours (left) beside the paper (columns 'paper: ...'). n = seeds (runs) per row; IQM = "

@@ -58,7 +58,7 @@ def _table_head(cols: _Columns) -> tuple[str, int]:
     if cols.extra:
         head += f" {'to 80%':>7} {'speedup':>7} {'to 80abs':>8} {'speedup':>7}"
     if cols.route:
-        head += f" {'Dijk.match':>10} {'path ratio':>10} {'SPL':>5}"
+        head += f" {'Dijk. (%)':>10} {'path ratio':>10} {'SPL':>5}"
     ours_width = len(head)
     head += f" | {'paper steps':>11} {'paper success':>13} {'paper ret':>9}"
     if cols.route:
@@ -99,7 +99,8 @@ def _row_line(env_id: str, r: dict[str, Any], cols: _Columns) -> str:
     if cols.extra:
         line += _speedup_cols(r)
     if cols.route:
-        line += (f" {_num(r.get('dijkstra_match'), '.3f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
+        dm = r.get("dijkstra_match")  # in %, as the paper's column beside it
+        line += (f" {_num(None if dm is None else 100 * dm, '.1f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
                  f" {_num(r.get('spl'), '.3f'):>5}")
     return line
 
