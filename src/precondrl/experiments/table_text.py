@@ -25,8 +25,9 @@ def _num(v: Any, fmt: str) -> str:
     return "-" if v is None or (isinstance(v, float) and v != v) else format(v, fmt)
 
 
-def _pct(mean: Any, std: Any) -> str:
-    if mean is None:
+def _pct(mean: Any, std: Any = None) -> str:
+    """A fraction in % (``+- std`` when given); ``-`` for a missing or NaN value."""
+    if mean is None or mean != mean:
         return "-"
     return f"{100 * mean:.1f}" + ("" if std is None or std != std else f" +- {100 * std:.1f}")
 
@@ -73,8 +74,7 @@ def _paper_cols(p: dict[str, Any] | None, route: bool) -> str:
     out = (f" | {_steps(p['env_steps']):>11} {_pct(p['success_mean'], p['success_std']):>13} "
            f"{_num(p['norm_return'], '.2f'):>9}")
     if route:
-        dm = p.get("dijkstra_match")
-        out += (f" {_num(None if dm is None else 100 * dm, '.1f'):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
+        out += (f" {_pct(p.get('dijkstra_match')):>11} {_num(p.get('path_ratio'), '.2f'):>11}"
                 f" {_num(p.get('spl'), '.2f'):>9}")
     return out
 
@@ -91,16 +91,14 @@ def _row_line(env_id: str, r: dict[str, Any], cols: _Columns) -> str:
     """Our (left) half of a row's line."""
     line = f"{_label(env_id, r['method']):<38} {_steps(r['env_steps']):>9} {_pct(r['success_mean'], r['success_std']):>13}"
     if cols.fetch:
-        two = r.get("success_2cm")
-        line += f" {_num(None if two is None else 100 * two, '.1f'):>7}"
+        line += f" {_pct(r.get('success_2cm')):>7}"
     line += f" {_iqm_cell(r):>20} {_num(r['norm_return'], '.2f'):>8} {r['n_seeds']:>5}"
     if cols.taxi:
         line += f" {r.get('policy') or '-':>8}"
     if cols.extra:
         line += _speedup_cols(r)
     if cols.route:
-        dm = r.get("dijkstra_match")  # in %, as the paper's column beside it
-        line += (f" {_num(None if dm is None else 100 * dm, '.1f'):>10} {_num(r.get('path_ratio'), '.3f'):>10}"
+        line += (f" {_pct(r.get('dijkstra_match')):>10} {_num(r.get('path_ratio'), '.3f'):>10}"  # in %, as the paper's
                  f" {_num(r.get('spl'), '.3f'):>5}")
     return line
 
