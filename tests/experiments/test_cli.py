@@ -162,6 +162,8 @@ def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
     assert "no --env-set" in capsys.readouterr().err and not list(run.glob("eval_*.json"))
     assert main(["eval", str(run), "--episodes", "20"]) == 0
     assert {p.name for p in run.glob("eval_*.json")} == {"eval_se.json", "eval_greedy.json", "eval_dijkstra.json"}
+    assert json.loads((run / "eval_se.json").read_text())["trace"] == "trace_se.jsonl"
+    assert main(["audit", str(run)]) == 0  # every traced pickup and dropoff re-checked, counts equal the eval's
     capsys.readouterr()
     assert main(["table", "astoria-taxi", "--json", "--results", str(tmp_path / "results")]) == 0
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}

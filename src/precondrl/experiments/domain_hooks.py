@@ -171,7 +171,8 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
                   deterministic: bool) -> dict[str, Any]:
     """The taxi agent on ``episodes`` held-out trips, plus the greedy and Dijkstra rows on the same trips.
 
-    Writes ``eval_<row>.json`` for each row; returns the agent's.
+    Writes ``eval_<row>.json`` for each row and the agent's ``trace_<placement>.jsonl`` (every pickup
+    and dropoff with its rule and predicate values, for ``precondrl audit``); returns the agent's row.
 
     Raises:
         PrecondError: ``placement`` is not the one the run trained.
@@ -179,6 +180,7 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
     import json
     import time
 
+    from precondrl.core.trace import JsonlTracer
     from precondrl.domains.astoria import make_eval_trips
     from precondrl.domains.astoria.experiment import evaluate_trainer, reference_rows
     from precondrl.domains.astoria.gnn_config import GNNHERConfig
@@ -189,15 +191,22 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
     t0 = time.perf_counter()
     trainer = GNNHERTrainer(GNNHERConfig(**{**config.agent_config, "placement": config.placement}), run_dir=run / "agent")
     trips = make_eval_trips(trainer.network, trainer.split, episodes or 5000, seed=seed)
-    rows = {placement: evaluate_trainer(trainer, trips), **reference_rows(trainer.network, trips,
-                                                                           horizon=trainer.config.horizon)}
+    trace_path = run / f"trace_{placement}.jsonl"
+    trace_path.unlink(missing_ok=True)
+    tracer = JsonlTracer(trace_path)
+    try:
+        agent_row = evaluate_trainer(trainer, trips, tracer=tracer)
+    finally:
+        tracer.close()
+    rows = {placement: agent_row, **reference_rows(trainer.network, trips, horizon=trainer.config.horizon)}
     out = {}
     for name, row in rows.items():
         res = {**row, "placement": name, "run_placement": config.placement, "env_id": config.env_id,
                "seed": config.seed, "env_steps": trainer.env_steps if name == placement else 0,
                "eval_seed": seed, "episodes": row["n_trips"], "norm_return": None,
-               "trace_counts": {"illegal": int(row.get("illegal_firings", 0))},
                "wall_s": round(time.perf_counter() - t0, 1)}
+        if name == placement:
+            res["trace"] = trace_path.name
         (run / f"eval_{name}.json").write_text(json.dumps(res, indent=1))
         out[name] = res
     return out[placement]

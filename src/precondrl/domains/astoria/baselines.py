@@ -24,7 +24,7 @@ observations (returning a move slot, which is also the SE navigation index), and
 from __future__ import annotations
 
 from collections.abc import Callable, Hashable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -245,7 +245,11 @@ class ShortestPathPolicy(_EnvPolicy):
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """One rolled-out episode: success, metres driven, Dijkstra metres, steps, route (node ids)."""
+    """One rolled-out episode: success, metres driven, Dijkstra metres, steps, route (node ids).
+
+    ``trace_counts``: the placement wrapper's event counts of the episode (``info["precond"]["episode"]``;
+    empty for an env without one).
+    """
 
     success: bool
     length: float
@@ -253,6 +257,7 @@ class EpisodeResult:
     steps: int
     route: tuple[Hashable, ...]
     trip: Trip
+    trace_counts: dict[str, int] = field(default_factory=dict)
 
 
 def run_episode(
@@ -284,6 +289,7 @@ def run_episode(
         steps=int(info["steps"]),
         route=tuple(info["route"]),
         trip=info["trip"],
+        trace_counts=dict(info.get("precond", {}).get("episode", {})),
     )
 
 

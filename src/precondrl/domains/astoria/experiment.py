@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from precondrl.agents.graph_tensors import GNNConfigError
+from precondrl.core.trace import EpisodeCounts, Tracer
 from precondrl.domains.astoria.baselines import GreedyPolicy, ShortestPathPolicy, run_episode
 from precondrl.domains.astoria.data import Trip, make_eval_trips
 from precondrl.domains.astoria.gnn_config import GNNHERConfig, GNNPlacement
@@ -53,10 +54,19 @@ def _row(results: Sequence[Any], *, env_steps: int = 0, wall_s: float = 0.0, ext
     return row
 
 
+def _add_counts(total: dict[str, int], episode: dict[str, Any]) -> None:
+    for kind, n in episode.items():
+        total[kind] = total.get(kind, 0) + int(n)
+
+
 def evaluate_policy(
-    network: Any, policy: Callable[[np.ndarray], int], trips: Sequence[Trip], *, placement: str = "se", horizon: int = 200
+    network: Any, policy: Callable[[np.ndarray], int], trips: Sequence[Trip], *, placement: str = "se", horizon: int = 200,
+    tracer: Tracer | None = None,
 ) -> dict[str, Any]:
     """Roll a navigation policy (``obs -> move slot``) over ``trips`` under SE or SV.
+
+    The row's ``trace_counts`` sums the wrapper's event counts over the trips; ``tracer`` receives
+    every event (each pickup and dropoff, with the rule and the predicate values that allowed it).
 
     Raises:
         GNNConfigError: ``placement`` is not ``se`` or ``sv``.
@@ -66,22 +76,23 @@ def evaluate_policy(
     if placement not in ("se", "sv"):
         raise GNNConfigError(f"evaluate_policy handles 'se' and 'sv', got {placement!r}")
     kind: Any = placement
-    env = make_env(kind, graph=network, trips=list(trips), horizon=horizon, features=False)
+    env = make_env(kind, graph=network, trips=list(trips), horizon=horizon, features=False, tracer=tracer)
     t0 = time.time()
-    res = []
+    res, counts = [], EpisodeCounts()
     for trip in trips:
         r = run_episode(env, policy, trip=trip)
         res.append((r.success, r.length, r.shortest))
-    return _row(res, wall_s=time.time() - t0)
+        _add_counts(counts, r.trace_counts)
+    return _row(res, wall_s=time.time() - t0, extra={"trace_counts": counts})
 
 
-def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int) -> dict[str, Any]:
+def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int, tracer: Tracer | None = None) -> dict[str, Any]:
     from precondrl.domains.astoria import make_env
     from precondrl.domains.astoria.bn import target_node
 
-    env = make_env("sl", graph=trainer.network, trips=list(trips), horizon=horizon)
+    env = make_env("sl", graph=trainer.network, trips=list(trips), horizon=horizon, tracer=tracer)
     pol = trainer.policy
-    res, illegal, fired = [], 0, 0
+    res, counts = [], EpisodeCounts()
     for trip in trips:
         obs, info = env.reset(options={"trip": tuple(trip)})
         done = False
@@ -93,19 +104,19 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int) ->
                 a = int(pol.rng.choice(np.flatnonzero(np.isfinite(row))))  # a random move
             obs, _, term, trunc, info = env.step(a)
             done = term or trunc
-        counts = info["precond"]["episode"]
-        illegal += int(counts.get("illegal", 0))
-        fired += int(counts.get("fired", 0))
+        _add_counts(counts, info["precond"]["episode"])
         res.append((bool(info["success"]), float(info["route_length"]), float(info["shortest_length"])))
-    return _row(res, extra={"illegal_firings": illegal, "legal_firings": fired})
+    return _row(res, extra={"illegal_firings": counts["illegal"], "legal_firings": counts["fired"], "trace_counts": counts})
 
 
 def evaluate_trainer(
-    trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement: str | None = None, epsilon: float = 0.0, seed: int = 0
+    trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement: str | None = None, epsilon: float = 0.0, seed: int = 0,
+    tracer: Tracer | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained :class:`GNNHERTrainer` on ``trips`` (its own placement by default).
 
     ``epsilon`` > 0 takes a random valid move with that probability (seeded by ``seed``); 0 is greedy.
+    ``tracer`` receives every structural event of the evaluation (the row's ``trace_counts`` counts them).
     """
     p = trainer.config.placement if placement is None else placement
     pol = trainer.policy
@@ -115,9 +126,9 @@ def evaluate_trainer(
     t0 = time.time()
     pol.precompute(sorted(goals))  # one GNN forward per distinct goal
     if p == "sl":
-        row = _evaluate_sl(trainer, trips, trainer.config.horizon)
+        row = _evaluate_sl(trainer, trips, trainer.config.horizon, tracer)
     else:
-        row = evaluate_policy(trainer.network, pol, trips, placement=p, horizon=trainer.config.horizon)
+        row = evaluate_policy(trainer.network, pol, trips, placement=p, horizon=trainer.config.horizon, tracer=tracer)
     pol.epsilon = 0.0
     row["eval_epsilon"] = float(epsilon)
     row["eval_wall_s"] = time.time() - t0
