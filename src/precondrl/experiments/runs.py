@@ -397,8 +397,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int = E
     a baseline's weights are verified under; the eval file records the options it ran with
     (``env_config``). A domain with its own evaluation protocol (the taxi) takes none.
 
-    Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory (the taxi:
-    ``eval_<row>.json`` of its row and of the reference rows, by the domain's own evaluation).
+    Writes ``eval_<placement>.json`` and ``trace_<placement>.jsonl`` into the run directory (the taxi,
+    by the domain's own evaluation: also ``eval_<row>.json`` of the reference rows, on the same trips).
 
     Raises:
         UnknownPlacementError: ``placement`` is no evaluation row (:data:`~precondrl.experiments.registry.EVAL_ROWS`).
