@@ -9,6 +9,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from precondrl.core.trace import add_counts, episode_counts
+
 __all__ = ["SUCCESS_RADIUS", "actor_in_use", "evaluate_success"]
 
 SUCCESS_RADIUS = 0.02
@@ -55,8 +57,7 @@ def _success(model: Any, make_env: Callable[[], gym.Env[Any, Any]], episodes: in
             done = term or trunc
         successes.append(float(info.get("is_success", 0.0)))
         distances.append(_final_distance(env))
-        for key, v in info.get("precond", {}).get("episode", {}).items():
-            counts[key] = counts.get(key, 0) + int(v)
+        add_counts(counts, episode_counts(info))
     env.close()
     out: dict[str, Any] = {"success_rate": float(np.mean(successes)), "episodes": episodes, "trace_counts": counts,
                            "success": [int(x) for x in successes]}

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal, Protocol
 
-__all__ = ["EVENT_KINDS", "EpisodeCounts", "JsonlTracer", "MemoryTracer", "TraceEvent", "Tracer"]
+__all__ = ["EVENT_KINDS", "EpisodeCounts", "JsonlTracer", "MemoryTracer", "TraceEvent", "Tracer", "add_counts", "episode_counts"]
 
 EventKind = Literal["fired", "autofired", "blocked", "ambiguous", "illegal"]
 #: ``fired``: the policy's own structural action ran (legal, or under SL, legal by the BN);
@@ -144,3 +145,14 @@ class JsonlTracer:
 def EpisodeCounts() -> dict[str, int]:
     """A fresh per-episode counter of every event kind (all zero)."""
     return dict.fromkeys(EVENT_KINDS, 0)
+
+
+def episode_counts(info: Mapping[str, Any]) -> dict[str, int]:
+    """The event counts a placement wrapper put in an episode's last ``info`` (``info["precond"]["episode"]``; {} if none)."""
+    return {kind: int(n) for kind, n in info.get("precond", {}).get("episode", {}).items()}
+
+
+def add_counts(total: dict[str, int], counts: Mapping[str, int]) -> None:
+    """Add ``counts`` into ``total`` in place (kinds missing from ``total`` start at 0)."""
+    for kind, n in counts.items():
+        total[kind] = total.get(kind, 0) + int(n)

@@ -193,11 +193,8 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
     trips = make_eval_trips(trainer.network, trainer.split, episodes or 5000, seed=seed)
     trace_path = run / f"trace_{placement}.jsonl"
     trace_path.unlink(missing_ok=True)
-    tracer = JsonlTracer(trace_path)
-    try:
+    with JsonlTracer(trace_path) as tracer:
         agent_row = evaluate_trainer(trainer, trips, tracer=tracer)
-    finally:
-        tracer.close()
     rows = {placement: agent_row, **reference_rows(trainer.network, trips, horizon=trainer.config.horizon)}
     out = {}
     for name, row in rows.items():

@@ -26,7 +26,7 @@ import numpy as np
 from precondrl.agents.base import Agent
 from precondrl.agents.runio import atomic_write, checkpoint_error, recover_checkpoint, truncate_metrics
 from precondrl.core.errors import CheckpointError, PrecondError
-from precondrl.core.trace import EVENT_KINDS, JsonlTracer
+from precondrl.core.trace import EpisodeCounts, JsonlTracer, add_counts, episode_counts
 from precondrl.experiments.apparatus import UnknownApparatusError, get_apparatus
 from precondrl.experiments.domain_hooks import SL_PLACEMENTS, SV_PLACEMENTS
 from precondrl.experiments.registry import (
@@ -335,7 +335,7 @@ def run_episodes(make_env: Callable[[], Any], policy: EpisodePolicy, episodes: i
     obs: list[Any] = [None] * n_envs
     lengths: dict[int, int] = {}
     results: dict[int, tuple[bool, int, float]] = {}
-    counts = dict.fromkeys(EVENT_KINDS, 0)
+    counts = EpisodeCounts()
     draws: dict[int, np.random.Generator] = {}  # env slot -> its current episode's generator
 
     def start(i: int) -> None:
@@ -361,8 +361,7 @@ def run_episodes(make_env: Callable[[], Any], policy: EpisodePolicy, episodes: i
             obs[i] = o
             if term or trunc:
                 results[ep] = (bool(r > 0), lengths[ep], float(r))
-                for k, v in info.get("precond", {}).get("episode", {}).items():
-                    counts[k] += v
+                add_counts(counts, episode_counts(info))
                 if next_seed < episodes:
                     start(i)
                 else:

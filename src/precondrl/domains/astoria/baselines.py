@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from precondrl.core.trace import episode_counts
 from precondrl.domains.astoria.bn import target_node
 from precondrl.domains.astoria.data import StreetNetwork, Trip, sample_uniform_pairs
 from precondrl.domains.astoria.env import DELIVERED, DEST, IN_TAXI, PAX, TAXI
@@ -289,7 +290,7 @@ def run_episode(
         steps=int(info["steps"]),
         route=tuple(info["route"]),
         trip=info["trip"],
-        trace_counts=dict(info.get("precond", {}).get("episode", {})),
+        trace_counts=episode_counts(info),
     )
 
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from precondrl.agents.graph_tensors import GNNConfigError
-from precondrl.core.trace import EpisodeCounts, Tracer
+from precondrl.core.trace import EpisodeCounts, Tracer, add_counts, episode_counts
 from precondrl.domains.astoria.baselines import GreedyPolicy, ShortestPathPolicy, run_episode
 from precondrl.domains.astoria.data import Trip, make_eval_trips
 from precondrl.domains.astoria.gnn_config import GNNHERConfig, GNNPlacement
@@ -54,11 +54,6 @@ def _row(results: Sequence[Any], *, env_steps: int = 0, wall_s: float = 0.0, ext
     return row
 
 
-def _add_counts(total: dict[str, int], episode: dict[str, Any]) -> None:
-    for kind, n in episode.items():
-        total[kind] = total.get(kind, 0) + int(n)
-
-
 def evaluate_policy(
     network: Any, policy: Callable[[np.ndarray], int], trips: Sequence[Trip], *, placement: str = "se", horizon: int = 200,
     tracer: Tracer | None = None,
@@ -82,7 +77,7 @@ def evaluate_policy(
     for trip in trips:
         r = run_episode(env, policy, trip=trip)
         res.append((r.success, r.length, r.shortest))
-        _add_counts(counts, r.trace_counts)
+        add_counts(counts, r.trace_counts)
     return _row(res, wall_s=time.time() - t0, extra={"trace_counts": counts})
 
 
@@ -104,7 +99,7 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int, tr
                 a = int(pol.rng.choice(np.flatnonzero(np.isfinite(row))))  # a random move
             obs, _, term, trunc, info = env.step(a)
             done = term or trunc
-        _add_counts(counts, info["precond"]["episode"])
+        add_counts(counts, episode_counts(info))
         res.append((bool(info["success"]), float(info["route_length"]), float(info["shortest_length"])))
     return _row(res, extra={"illegal_firings": counts["illegal"], "legal_firings": counts["fired"], "trace_counts": counts})
 
