@@ -25,13 +25,13 @@ from typing import Any
 
 from sv_paired import ZONES  # this folder is on sys.path when the script runs
 
-from precondrl.experiments.suite_outputs import write_tables
 from precondrl.experiments.suites import load_suite
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from finish import RESULTS, SUITE, rebuild, seeds_by_method  # noqa: E402 (benchmarks/finish.py)
 
 # the zone's fields that differ from the defaults, as the runs' env_config records them
 CAPTURE = {k: getattr(ZONES["capture-w15"], k) for k in ("tau_reach", "tau_below", "tau_above", "window")}
-SUITE = Path("benchmarks/suites/paper.toml")
-RESULTS = Path("benchmarks/results")
 
 
 def add_seed(text: str, method: str, seed: int) -> str:
@@ -111,18 +111,9 @@ def main() -> None:
         if src.resolve() != dest.resolve():
             shutil.copytree(src, dest, dirs_exist_ok=True)
         SUITE.write_text(add_seed(SUITE.read_text(), method, seed))
-    suite = load_suite("paper")
-    print("tables:", write_tables(list(suite.cells), RESULTS, "paper", suite.banner))
+    suite = rebuild()
     subprocess.run([sys.executable, "-m", "precondrl.cli", "plot", "fetch-pick-place"], check=True)
-    audit = subprocess.run([sys.executable, "-m", "precondrl.cli", "audit", str(RESULTS), "--out", "benchmarks/audit/results.json"],
-                           check=True, capture_output=True, text=True).stdout
-    Path("benchmarks/audit/results.txt").write_text(audit)
-    print(audit.strip().splitlines()[-1])
-    rows: dict[str, list[int]] = {}
-    for c in suite.cells:
-        if c.env == "fetch-pick-place":
-            rows.setdefault(c.method, []).append(c.seed)
-    print("now edit: tests/experiments/test_reproduce.py's pinned Fetch rows ->", rows)
+    print("now edit: tests/experiments/test_reproduce.py's pinned Fetch rows ->", seeds_by_method(suite, "fetch-pick-place"))
     print("and the numbers in README.md, benchmarks/README.md (table block, SE/SL bullets, audit) and docs/experiments.md")
 
 
