@@ -9,7 +9,8 @@
 # Extra training flags (e.g. --set batch_size=512) come from $TRAIN_ARGS, extra flags of a resume
 # (only --set checkpoint_every=N: a resume trains the run as it was started) from $RESUME_ARGS, extra flags of every
 # evaluation (e.g. --env-set KEY=VALUE: SV's grounding on a baseline's weights) from $EVAL_ARGS; $SV_VARIANTS (default "sv")
-# lists the verifier variants evaluated on each baseline run. $CPU (e.g. CPU=1) pins the cells to that core with
+# lists the verifier variants evaluated on each baseline run; $EVAL_VARIANTS (default none) the suffixes of the
+# evaluation-only variants of every run's own weights (astoria_taxi_gnn.sh: "visited", i.e. --placement se_visited). $CPU (e.g. CPU=1) pins the cells to that core with
 # taskset: JAX sizes its thread pool by the process's affinity, so two Fetch cells pinned to cores 0 and 1 do not
 # contend (2026-12-24, two SE cells: 8.6 env steps/s pinned against 7.5 unpinned).
 set -euo pipefail
@@ -41,6 +42,10 @@ for cell in "$@"; do
       $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "$sv" ${EVAL_ARGS:-}
     done
   fi
+  for v in ${EVAL_VARIANTS:-}; do
+    # shellcheck disable=SC2086
+    $PY -m precondrl.cli eval "$run" ${EPISODES:+--episodes $EPISODES} --placement "${placement}_$v" ${EVAL_ARGS:-}
+  done
   mkdir -p "$dest"
   cp "$run"/config.json "$run"/meta.json "$run"/eval_*.json "$dest/"
   for m in "$run"/metrics.jsonl "$run"/agent/metrics.jsonl; do  # the taxi trainer logs under agent/

@@ -4,7 +4,8 @@ Usage: python benchmarks/taxi/finish_cell.py METHOD SEED [FROM]   (run from the 
 
 METHOD is ``sv``, ``se`` or ``sl``. FROM (default ``benchmarks/results/astoria-taxi/METHOD-sSEED``, where
 ``astoria_taxi_gnn.sh`` copies a finished cell; give the folder of a clone that trained it) is copied to
-``benchmarks/results/astoria-taxi/METHOD-sSEED`` with its gzipped traces. SEED joins the METHOD cell of
+``benchmarks/results/astoria-taxi/METHOD-sSEED`` with its gzipped traces (its own row's and its
+variants', ``METHOD_visited``). SEED joins the METHOD cell of
 ``benchmarks/suites/paper.toml`` whose ``set`` has ``arch = "metric"`` (the learned GNN's; the GoalVIN variants'
 cells are left alone) and the suite's pinned rows in ``tests/experiments/test_reproduce.py``. Then the tables and
 ``benchmarks/audit/results.{json,txt}`` are rebuilt (``benchmarks/finish.py``) and the numbers a person still
@@ -69,17 +70,20 @@ def main() -> None:
     if wrong or config["steps"] != cell.steps or config["seed"] != seed:
         raise SystemExit(f"{src}: not the suite's {method} GNN cell for seed {seed} (run, suite): {wrong}, "
                          f"steps {config['steps']} / {cell.steps}, seed {config['seed']}")
-    if not list(src.glob(f"trace_{method}.jsonl.gz")):
-        raise SystemExit(f"{src}: no trace_{method}.jsonl.gz: evaluate the run with precondrl eval (it writes the trace)")
+    for p in cell.placements:  # its own row and its variants (se_visited), each with its trace
+        if not (src / f"eval_{p}.json").is_file() or not (src / f"trace_{p}.jsonl.gz").is_file():
+            raise SystemExit(f"{src}: no eval_{p}.json or trace_{p}.jsonl.gz: evaluate the run "
+                             f"(precondrl eval RUN{'' if p == method else ' --placement ' + p}) and gzip its trace")
     if src.resolve() != dest.resolve():
         shutil.copytree(src, dest, dirs_exist_ok=True)
     SUITE.write_text(add_seed(SUITE.read_text(), method, seed))
     suite = rebuild()
     seeds = seeds_by_method(suite, ENV)
     TEST.write_text(pin_seeds(TEST.read_text(), method, seeds[method]))
-    ev = json.loads((dest / f"eval_{method}.json").read_text())
-    figures = ", ".join(f"{k} {ev[k]:.4f}" for k in ("success_rate", "dijkstra_match", "path_ratio", "spl"))
-    print(f"{method} seed {seed}: {figures}")
+    for p in cell.placements:
+        ev = json.loads((dest / f"eval_{p}.json").read_text())
+        figures = ", ".join(f"{k} {ev[k]:.4f}" for k in ("success_rate", "dijkstra_match", "path_ratio", "spl"))
+        print(f"{p} seed {seed}: {figures}")
     print("wall_s:", [json.loads(line).get("time/wall_s") for line in (dest / "metrics.jsonl").read_text().splitlines()][-1])
     print("now edit the numbers in benchmarks/README.md (the astoria-taxi table block from table.txt, its bullets, the "
           "audit line), README.md (audit line), docs/experiments.md; then `precondrl report` and its screenshot")

@@ -163,11 +163,16 @@ def test_taxi_train_eval_table_and_route_plot(tmp_path, capsys):
     assert main(["eval", str(run), "--episodes", "20"]) == 0
     assert {p.name for p in run.glob("eval_*.json")} == {"eval_se.json", "eval_greedy.json", "eval_dijkstra.json"}
     assert json.loads((run / "eval_se.json").read_text())["trace"] == "trace_se.jsonl"
+    assert main(["eval", str(run), "--episodes", "20", "--placement", "sv_visited"]) == 2  # another placement's
+    assert main(["eval", str(run), "--episodes", "20", "--placement", "se_visited"]) == 0  # the variant, its weights
+    visited = json.loads((run / "eval_se_visited.json").read_text())
+    assert visited["avoid_revisits"] is True and visited["trace"] == "trace_se_visited.jsonl"
     assert main(["audit", str(run)]) == 0  # every traced pickup and dropoff re-checked, counts equal the eval's
     capsys.readouterr()
     assert main(["table", "astoria-taxi", "--json", "--results", str(tmp_path / "results")]) == 0
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
-    assert set(rows) == {"se", "greedy", "dijkstra"} and rows["dijkstra"]["spl"] == 1.0
+    assert set(rows) == {"se", "se_visited", "greedy", "dijkstra"} and rows["dijkstra"]["spl"] == 1.0
+    assert rows["se_visited"]["setting"] == "variant" and rows["se_visited"]["placement"] == "se"
     assert {"dijkstra_match", "path_ratio", "spl"} <= set(rows["se"])
     assert main(["plot", "astoria-taxi", "--run", str(run), "--out", str(tmp_path / "r.png")]) == 0
     assert (tmp_path / "r.png").stat().st_size > 1000

@@ -14,9 +14,9 @@ evaluates it on the recorded values and checks that the event is what its kind s
 * an ``autofired`` event with ``blocked`` names: those were illegal.
 
 SV and SE must never fire an illegal action: in a trace of an SV or SE placement
-(``sv``, ``sv_block``, ``se``, ``se_targets``; or events whose ``placement`` is ``sv``/``se``) an
-illegal firing is a violation. SL's (``sl``, ``sl_targets``) and the unguarded runs' (``baseline``,
-``maskable_ppo``) illegal firings are counted. Any disagreement between what an event records
+(``sv``, ``sv_block``, ``se``, ``se_targets``, ``sv_visited``, ``se_visited``; or events whose ``placement``
+is ``sv``/``se``) an illegal firing is a violation. SL's (``sl``, ``sl_targets``, ``sl_visited``) and the
+unguarded runs' (``baseline``, ``maskable_ppo``) illegal firings are counted. Any disagreement between what an event records
 (its ``kind`` and ``legal``) and what its own values give is a violation, as is a malformed line.
 
 The event counts are recomputed as the wrappers count them (one per event kind, plus one
@@ -62,8 +62,9 @@ from precondrl.core.trace import EVENT_KINDS
 
 __all__ = ["AuditError", "AuditReport", "TraceAudit", "Violation", "audit_path", "audit_trace", "slot_holds"]
 
-GUARDED = {"sv": "sv", "sv_block": "sv", "se": "se", "se_targets": "se"}  # file placement -> the guarantee's placement
-LEARNED = ("sl", "sl_targets")
+# file placement -> the guarantee's placement
+GUARDED = {"sv": "sv", "sv_block": "sv", "se": "se", "se_targets": "se", "sv_visited": "sv", "se_visited": "se"}
+LEARNED = ("sl", "sl_targets", "sl_visited")
 _TRACE_NAME = re.compile(r"^trace_(?P<placement>.+?)\.jsonl(\.gz)?$")
 #: compound domains: ENV id -> the module whose ``make_slot()`` gives the slot spec (imported only when needed)
 COMPOUND_SLOTS: dict[str, str] = {"fetch-pick-place": "precondrl.domains.fetch"}

@@ -8,7 +8,8 @@
   beside the model; a baseline also records the SV curve on its weights. :func:`rollout_compound`
   evaluates its deterministic action.
 * :func:`build_taxi_agent`, :func:`evaluate_taxi` (the taxi): the GNN + HER trainer, and its
-  evaluation on held-out trips with the greedy and Dijkstra reference rows on the same trips.
+  evaluation on held-out trips with the greedy and Dijkstra reference rows on the same trips (or,
+  as ``<placement>_visited``, its policy with a visited set per leg: a variant).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = ["SL_PLACEMENTS", "SV_PLACEMENTS", "build_compound_agent", "build_disc
 T = TypeVar("T")
 SV_PLACEMENTS = ("sv", "sv_block")  # verifiers on a baseline's weights (sv_block: no auto-firing)
 SL_PLACEMENTS = ("sl", "sl_targets")  # compound SL: P_psi lives in the training env and is saved beside
+VISITED = "_visited"  # a taxi run's placement with a visited set per leg (registry.VISITED_ROWS)
 
 
 def _wrapper(env: Any, cls: type[T]) -> T:
@@ -173,9 +175,11 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
 
     Writes ``eval_<row>.json`` for each row and the agent's ``trace_<placement>.jsonl`` (every pickup
     and dropoff with its rule and predicate values, for ``precondrl audit``); returns the agent's row.
+    ``placement`` ``<trained>_visited`` evaluates the run's policy with a visited set per leg (a variant,
+    :data:`~precondrl.experiments.registry.VISITED_ROWS`; the reference rows are not written again).
 
     Raises:
-        PrecondError: ``placement`` is not the one the run trained.
+        PrecondError: ``placement`` is neither the one the run trained nor its ``_visited`` variant.
     """
     import json
     import time
@@ -186,16 +190,20 @@ def evaluate_taxi(run: Path, config: RunConfig, placement: str, episodes: int | 
     from precondrl.domains.astoria.gnn_config import GNNHERConfig
     from precondrl.domains.astoria.gnn_trainer import GNNHERTrainer
 
-    if placement != config.placement:
-        raise PrecondError(f"taxi run {str(run)!r} trained {config.placement!r}; evaluate it as that")
+    visited = placement == f"{config.placement}{VISITED}"
+    if placement != config.placement and not visited:
+        raise PrecondError(f"taxi run {str(run)!r} trained {config.placement!r}; evaluate it as that or as "
+                           f"{config.placement + VISITED!r}")
     t0 = time.perf_counter()
     trainer = GNNHERTrainer(GNNHERConfig(**{**config.agent_config, "placement": config.placement}), run_dir=run / "agent")
     trips = make_eval_trips(trainer.network, trainer.split, episodes or 5000, seed=seed)
     trace_path = run / f"trace_{placement}.jsonl"
     trace_path.unlink(missing_ok=True)
     with JsonlTracer(trace_path) as tracer:
-        agent_row = evaluate_trainer(trainer, trips, tracer=tracer)
-    rows = {placement: agent_row, **reference_rows(trainer.network, trips, horizon=trainer.config.horizon)}
+        agent_row = evaluate_trainer(trainer, trips, tracer=tracer, avoid_revisits=visited)
+    rows = {placement: agent_row}
+    if not visited:
+        rows.update(reference_rows(trainer.network, trips, horizon=trainer.config.horizon))
     out = {}
     for name, row in rows.items():
         res = {**row, "placement": name, "run_placement": config.placement, "env_id": config.env_id,
@@ -214,9 +222,11 @@ def taxi_method(placement: str, config: dict[str, Any] | None) -> str:
 
     A run of ``sv``/``se``/``sl`` whose ``agent_config.arch`` is ``"vin"`` (GoalVIN, a value-iteration
     net with a built-in Bellman backup) is ``sv_vin``/``se_vin``/``sl_vin``; any other arch (the
-    message-passing GNN, ``"mpnn"``, also when the config does not say) keeps the paper's name.
+    message-passing GNN, ``"mpnn"``, also when the config does not say) keeps the paper's name. A
+    ``_visited`` evaluation keeps its suffix (``se_visited``; ``se_vin_visited`` for a GoalVIN run).
     """
-    if placement not in ("sv", "se", "sl"):
+    base = placement.removesuffix(VISITED)
+    if base not in ("sv", "se", "sl"):
         return placement
     arch = ((config or {}).get("agent_config") or {}).get("arch", "mpnn")
-    return f"{placement}_vin" if arch == "vin" else placement
+    return (f"{base}_vin" if arch == "vin" else base) + placement[len(base):]

@@ -17,13 +17,16 @@ import gymnasium as gym
 from precondrl.core.bn import PreconditionBN
 from precondrl.core.errors import PrecondError, UnknownEnvError
 
-__all__ = ["AGENTS", "DOMAINS", "EVAL_ROWS", "PLACEMENTS", "REFERENCE_ROWS", "Domain", "ReferenceRowError",
+__all__ = ["AGENTS", "DOMAINS", "EVAL_ROWS", "PLACEMENTS", "REFERENCE_ROWS", "VISITED_ROWS", "Domain", "ReferenceRowError",
            "UnknownAgentError", "UnknownPlacementError", "agent_spec", "get_domain"]
 
 PLACEMENTS = ("baseline", "sv", "sv_block", "se", "se_targets", "sl", "sl_targets")
 """Where the BN enters an agent (``precondrl train --placement``; SV and SV-block evaluate a baseline's weights)."""
 REFERENCE_ROWS = ("greedy", "dijkstra")
 """Evaluation-only rows: nothing is trained; ``precondrl eval`` of a taxi run writes them beside its row."""
+VISITED_ROWS = ("sv_visited", "se_visited", "sl_visited")
+"""Evaluation-only variants of a taxi run: its own placement's policy with a visited set per leg
+(``precondrl eval RUN --placement se_visited`` on a run that trained ``se``)."""
 AGENTS: dict[str, str] = {
     "ppo_rnd": "precondrl.agents.ppo_rnd",
     "maskable_ppo": "precondrl.agents.sb3",
@@ -31,8 +34,9 @@ AGENTS: dict[str, str] = {
     "gnn_her": "precondrl.domains.astoria.gnn_agent",
 }
 """Agent name (``--agent``, ``config.json``'s ``agent``) -> the module whose ``SPEC`` describes it (imported when asked)."""
-EVAL_ROWS = (*PLACEMENTS, "maskable_ppo", *REFERENCE_ROWS)
-"""What ``precondrl eval --placement`` accepts: the placements, a peer agent's own row, the reference rows."""
+EVAL_ROWS = (*PLACEMENTS, "maskable_ppo", *REFERENCE_ROWS, *VISITED_ROWS)
+"""What ``precondrl eval --placement`` accepts: the placements, a peer agent's own row, the reference rows, the
+taxi's visited-set variants."""
 
 
 class UnknownPlacementError(PrecondError, ValueError):

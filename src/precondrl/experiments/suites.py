@@ -22,6 +22,7 @@ more seeds::
     env_set = {}                         # precondrl train --env-set KEY=VALUE
     eval_env_set = {}                    # precondrl eval --env-set KEY=VALUE (every evaluation of the cell)
     verifiers = ["sv", "sv_block"]       # a baseline's extra precondrl eval --placement runs
+    variants = []                        # evaluation-only variants of the cell's weights (the taxi: ["se_visited"])
     episodes = 100                       # precondrl eval --episodes (default: the domain's)
     num_cpus = 1                         # CPUs the cell needs (Ray's num_cpus; local --jobs slots)
     est_s = 120                          # expected wall seconds on one core (weights the overall ETA)
@@ -45,7 +46,7 @@ from typing import Any
 from precondrl.core.errors import PrecondError
 from precondrl.experiments.registry import DOMAINS
 
-__all__ = ["AGENTS", "RATES", "SUITES", "TRAINED", "VERIFIERS", "Cell", "Suite", "SuiteError", "load_suite",
+__all__ = ["AGENTS", "RATES", "SUITES", "TRAINED", "VARIANTS", "VERIFIERS", "Cell", "Suite", "SuiteError", "load_suite",
            "parse_suite", "select_cells", "suite_path"]
 
 SUITES = ("quick", "paper")
@@ -56,14 +57,18 @@ TRAINED: dict[str, tuple[str, ...]] = {
     "gnn_her": ("sv", "se", "sl"),
 }
 VERIFIERS: dict[str, tuple[str, ...]] = {"ppo_rnd": ("sv", "sv_block"), "sac_her": ("sv",), "gnn_her": ()}
+#: evaluation-only variants of a trained method's own weights (``variants``): agent -> method -> allowed
+VARIANTS: dict[str, dict[str, tuple[str, ...]]] = {
+    "gnn_her": {"sv": ("sv_visited",), "se": ("se_visited",), "sl": ("sl_visited",)},
+}
 #: each domain's agent (as in the registry; kept here so that reading a suite imports no domain)
 AGENTS: dict[str, str] = {"minigrid-om-1dlh": "ppo_rnd", "fetch-pick-place": "sac_her", "astoria-taxi": "gnn_her"}
 #: rough env steps/s of one training process and seconds of one evaluation, for the ETA of a cell without est_s
 RATES: dict[str, tuple[float, float]] = {"minigrid-om-1dlh": (1500.0, 60.0), "fetch-pick-place": (40.0, 60.0),
                                          "astoria-taxi": (300.0, 60.0)}
 SUITE_KEYS = frozenset({"name", "description", "banner", "runs", "results", "report", "defaults", "cells"})
-CELL_KEYS = frozenset({"env", "method", "seed", "seeds", "steps", "set", "env_set", "eval_env_set", "verifiers", "episodes",
-                       "num_cpus", "est_s", "group"})
+CELL_KEYS = frozenset({"env", "method", "seed", "seeds", "steps", "set", "env_set", "eval_env_set", "verifiers", "variants",
+                       "episodes", "num_cpus", "est_s", "group"})
 DEFAULT_KEYS = CELL_KEYS - {"env", "method", "seed", "seeds", "group"}
 RESERVED_SET = frozenset({"seed", "steps", "total_steps", "placement"})  # the cell's own fields
 class SuiteError(PrecondError, ValueError):
@@ -84,6 +89,7 @@ class Cell:
         eval_options: ``precondrl eval --env-set`` keys of each of its evaluations (e.g. SV's grounding on a
             baseline trained under the domain's defaults: a BN that only observes does not change its training).
         verifiers: extra evaluations of a baseline's weights (``sv``, ``sv_block``).
+        variants: extra evaluations of the cell's own weights as a variant (the taxi's ``se_visited``).
         episodes: ``precondrl eval --episodes`` (None: the domain's default).
         num_cpus: CPUs the cell needs.
         est_s: expected wall seconds on one core (None: from :data:`RATES`).
@@ -102,6 +108,7 @@ class Cell:
     env_options: Mapping[str, Any] = field(default_factory=dict)
     eval_options: Mapping[str, Any] = field(default_factory=dict)
     verifiers: tuple[str, ...] = ()
+    variants: tuple[str, ...] = ()
     episodes: int | None = None
     num_cpus: float = 1.0
     est_s: float | None = None
@@ -141,7 +148,7 @@ class Cell:
     @property
     def placements(self) -> tuple[str, ...]:
         """Every placement the cell is evaluated as (its own first)."""
-        return (self.method, *self.verifiers)
+        return (self.method, *self.verifiers, *self.variants)
 
     @property
     def weight(self) -> float:
@@ -235,6 +242,16 @@ def _verifiers(value: Any, env: str, method: str, where: str) -> tuple[str, ...]
     return tuple(value)
 
 
+def _variants(value: Any, env: str, method: str, where: str) -> tuple[str, ...]:
+    allowed = VARIANTS.get(AGENTS[env], {}).get(method, ())
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise SuiteError(f"{where}: variants must be a list of placements (variants = [\"se_visited\"]), got {value!r}")
+    bad = [v for v in value if v not in allowed]
+    if bad:
+        raise SuiteError(f"{where}: unknown variant(s) {bad} of a {method!r} cell on {env}; use {', '.join(allowed) or 'none'}")
+    return tuple(value)
+
+
 def _overrides(value: Any, where: str) -> dict[str, Any]:
     table = _table(value, "set", where)
     bad = sorted(set(table) & RESERVED_SET)
@@ -271,6 +288,7 @@ def _parse_entry(entry: Any, index: int, defaults: Mapping[str, Mapping[str, Any
                 overrides=_overrides(e.get("set", {}), where), env_options=_table(e.get("env_set", {}), "env_set", where),
                 eval_options=_table(e.get("eval_env_set", {}), "eval_env_set", where),
                 verifiers=_verifiers(e.get("verifiers", []), env, method, where),
+                variants=_variants(e.get("variants", []), env, method, where),
                 episodes=None if episodes is None else _whole(episodes, "episodes", where, 1),
                 num_cpus=_positive(e.get("num_cpus", 1), "num_cpus", where),
                 est_s=None if e.get("est_s") is None else _positive(e["est_s"], "est_s", where), group=group)

@@ -1,7 +1,8 @@
 """The paper's result tables, rebuilt from result files (tables only read, never train).
 
 Every row has a ``setting``: the paper's own setup (``baseline``, ``sv``, ``se``, ``sl``, by exact
-name), a variant of one (``se_targets``, a taxi GoalVIN run ``se_vin``, ...) or a reference (a
+name), a variant of one (``se_targets``, a taxi GoalVIN run ``se_vin``, a taxi run's policy with a
+visited set ``se_visited``, ...) or a reference (a
 peer, or a row that learns nothing: greedy, Dijkstra, the proportional controller, the untrained
 GoalVINs). Tables list them in that order under one heading each. Reference rows are result
 folders like any run's, written by :mod:`precondrl.experiments.references` (which says how).
@@ -37,6 +38,9 @@ METHOD_LABELS = {
     "sv_vin": "SV: GoalVIN + HER (variant)",
     "se_vin": "SE: GoalVIN + HER (variant)",
     "sl_vin": "SL: GoalVIN + HER (variant)",
+    "sv_visited": "SV + visited set: {pi}",
+    "se_visited": "SE + visited set: {pi}",
+    "sl_visited": "SL + visited set: {pi}",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
     "p_controller_targets": "P-controller on g* targets (no learning)",
     "greedy": "greedy geometric walker",
@@ -49,7 +53,8 @@ METHOD_LABELS = {
 # The paper's placement each method is a variant of (None: a peer or a reference, not a placement).
 PAPER_PLACEMENT: dict[str, str | None] = {
     "baseline": "baseline", "sv": "sv", "sv_block": "sv", "se": "se", "se_targets": "se",
-    "sl": "sl", "sl_targets": "sl", "sv_vin": "sv", "se_vin": "se", "sl_vin": "sl", "maskable_ppo": None,
+    "sl": "sl", "sl_targets": "sl", "sv_vin": "sv", "se_vin": "se", "sl_vin": "sl",
+    "sv_visited": "sv", "se_visited": "se", "sl_visited": "sl", "maskable_ppo": None,
     "p_controller_targets": None, "greedy": None, "dijkstra": None, "vin_untrained": None, "vin_lengths": None,
 }
 

@@ -89,11 +89,12 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int, tr
     pol = trainer.policy
     res, counts = [], EpisodeCounts()
     for trip in trips:
+        pol.reset()
         obs, info = env.reset(options={"trip": tuple(trip)})
         done = False
         while not done:
             o = obs["obs"]
-            row = pol.table(int(target_node(o)))[int(o[0])]
+            row = pol.row(int(o[0]), int(target_node(o)))
             a = trainer.sl_action(obs, row)
             if pol.epsilon > 0.0 and pol.rng.random() < pol.epsilon:
                 a = int(pol.rng.choice(np.flatnonzero(np.isfinite(row))))  # a random move
@@ -106,17 +107,20 @@ def _evaluate_sl(trainer: GNNHERTrainer, trips: Sequence[Trip], horizon: int, tr
 
 def evaluate_trainer(
     trainer: GNNHERTrainer, trips: Sequence[Trip], *, placement: str | None = None, epsilon: float = 0.0, seed: int = 0,
-    tracer: Tracer | None = None,
+    tracer: Tracer | None = None, avoid_revisits: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a trained :class:`GNNHERTrainer` on ``trips`` (its own placement by default).
 
     ``epsilon`` > 0 takes a random valid move with that probability (seeded by ``seed``); 0 is greedy.
     ``tracer`` receives every structural event of the evaluation (the row's ``trace_counts`` counts them).
+    ``avoid_revisits`` keeps a visited set per leg (:class:`~precondrl.domains.astoria.gnn_policy.QTablePolicy`;
+    the ``*_visited`` variants), recorded in the row.
     """
     p = trainer.config.placement if placement is None else placement
     pol = trainer.policy
     pol.clear()
     pol.epsilon, pol.rng = float(epsilon), np.random.default_rng(seed)
+    pol.avoid_revisits = bool(avoid_revisits)
     goals = {trainer.network.index(t.passenger) for t in trips} | {trainer.network.index(t.destination) for t in trips}
     t0 = time.time()
     pol.precompute(sorted(goals))  # one GNN forward per distinct goal
@@ -124,8 +128,10 @@ def evaluate_trainer(
         row = _evaluate_sl(trainer, trips, trainer.config.horizon, tracer)
     else:
         row = evaluate_policy(trainer.network, pol, trips, placement=p, horizon=trainer.config.horizon, tracer=tracer)
-    pol.epsilon = 0.0
+    pol.epsilon, pol.avoid_revisits = 0.0, False
     row["eval_epsilon"] = float(epsilon)
+    if avoid_revisits:
+        row["avoid_revisits"] = True
     row["eval_wall_s"] = time.time() - t0
     row["env_steps"] = trainer.env_steps
     row["wall_s"] = trainer.wall_s
