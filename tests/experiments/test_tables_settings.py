@@ -106,7 +106,7 @@ def test_taxi_runs_are_named_by_their_architecture_not_their_folder(tmp_path, ca
     assert variant.startswith("SE: GoalVIN + HER (variant)") and " vin " in variant
     assert variant.split("|")[1].split()[:2] == ["-", "-"]  # the paper's SE is not beside the GoalVIN variant
     assert [x.split("  ")[0] for x in _section(lines, "reference")] == [
-        "greedy geometric walker", "Dijkstra (optimum)", "GoalVIN, costs = edge lengths"]
+        "greedy geometric walker + visited set", "Dijkstra (optimum)", "GoalVIN, costs = edge lengths"]
 
 
 def test_minigrid_variants_and_the_maskable_ppo_peer(tmp_path, capsys):

@@ -43,7 +43,7 @@ METHOD_LABELS = {
     "sl_visited": "SL + visited set: {pi}",
     "maskable_ppo": "MaskablePPO (sb3-contrib, mask only)",
     "p_controller_targets": "P-controller on g* targets (no learning)",
-    "greedy": "greedy geometric walker",
+    "greedy": "greedy geometric walker + visited set",
     "dijkstra": "Dijkstra (optimum)",
     "vin_untrained": "GoalVIN, untrained (initial costs)",
     "vin_lengths": "GoalVIN, costs = edge lengths",
