@@ -16,8 +16,9 @@ evaluates it on the recorded values and checks that the event is what its kind s
 SV and SE must never fire an illegal action: in a trace of an SV or SE placement
 (``sv``, ``sv_block``, ``se``, ``se_targets``, ``sv_visited``, ``se_visited``; or events whose ``placement``
 is ``sv``/``se``) an illegal firing is a violation. SL's (``sl``, ``sl_targets``, ``sl_visited``) and the
-unguarded runs' (``baseline``, ``maskable_ppo``) illegal firings are counted. Any disagreement between what an event records
-(its ``kind`` and ``legal``) and what its own values give is a violation, as is a malformed line.
+unguarded runs' (``baseline``, ``maskable_ppo``) illegal firings are counted. Any disagreement between
+what an event records (its ``kind`` and ``legal``) and what its own values give is a violation, as is
+a malformed line.
 
 The event counts are recomputed as the wrappers count them (one per event kind, plus one
 ``blocked`` for each event that replaced a blocked proposal) and compared with

@@ -2,10 +2,10 @@
 
 Every row has a ``setting``: the paper's own setup (``baseline``, ``sv``, ``se``, ``sl``, by exact
 name), a variant of one (``se_targets``, a taxi GoalVIN run ``se_vin``, a taxi run's policy with a
-visited set ``se_visited``, ...) or a reference (a
-peer, or a row that learns nothing: greedy, Dijkstra, the proportional controller, the untrained
-GoalVINs). Tables list them in that order under one heading each. Reference rows are result
-folders like any run's, written by :mod:`precondrl.experiments.references` (which says how).
+visited set ``se_visited``, ...) or a reference (a peer, or a row that learns nothing: greedy,
+Dijkstra, the proportional controller, the untrained GoalVINs). Tables list them in that order under
+one heading each. Reference rows are result folders like any run's, written by
+:mod:`precondrl.experiments.references` (which says how).
 """
 
 from __future__ import annotations

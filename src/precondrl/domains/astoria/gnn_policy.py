@@ -105,6 +105,8 @@ class QTablePolicy:
             self._visits[here] = self._visits.get(here, 0) + 1
             self._last = here
         valid = np.isfinite(row)
+        if not valid.any():  # no way out: nothing to prefer
+            return row
         visits = np.array([self._visits.get(int(j), 0) for j in self._nbr[here]])
         fewest = visits[valid].min()  # 0 where an unvisited neighbour is left
         return np.where(valid & (visits == fewest), row, -np.inf)
