@@ -11,8 +11,9 @@
 # evaluation (e.g. --env-set KEY=VALUE: SV's grounding on a baseline's weights) from $EVAL_ARGS; $SV_VARIANTS (default "sv")
 # lists the verifier variants evaluated on each baseline run; $EVAL_VARIANTS (default none) the suffixes of the
 # evaluation-only variants of every run's own weights (astoria_taxi_gnn.sh: "visited", i.e. --placement se_visited).
-# $CPU (e.g. CPU=1) pins the cells to that core with taskset: JAX sizes its thread pool by the process's affinity, so two Fetch cells pinned to cores 0 and 1 do not
-# contend (2026-12-24, two SE cells: 8.6 env steps/s pinned against 7.5 unpinned).
+# $CPU (e.g. CPU=1) pins the cells to that core with taskset: JAX sizes its thread pool by the process's affinity,
+# so two Fetch cells pinned to cores 0 and 1 do not contend (2026-12-24, two SE cells: 8.6 env steps/s pinned
+# against 7.5 unpinned).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
