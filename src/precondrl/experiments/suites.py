@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from precondrl.core.errors import PrecondError
-from precondrl.experiments.registry import DOMAINS
+from precondrl.experiments.registry import DOMAINS, VISITED_ROWS
 
 __all__ = ["AGENTS", "RATES", "SUITES", "TRAINED", "VARIANTS", "VERIFIERS", "Cell", "Suite", "SuiteError", "load_suite",
            "parse_suite", "select_cells", "suite_path"]
@@ -59,7 +59,7 @@ TRAINED: dict[str, tuple[str, ...]] = {
 VERIFIERS: dict[str, tuple[str, ...]] = {"ppo_rnd": ("sv", "sv_block"), "sac_her": ("sv",), "gnn_her": ()}
 #: evaluation-only variants of a trained method's own weights (``variants``): agent -> method -> allowed
 VARIANTS: dict[str, dict[str, tuple[str, ...]]] = {
-    "gnn_her": {"sv": ("sv_visited",), "se": ("se_visited",), "sl": ("sl_visited",)},
+    "gnn_her": {row.removesuffix("_visited"): (row,) for row in VISITED_ROWS},
 }
 #: each domain's agent (as in the registry; kept here so that reading a suite imports no domain)
 AGENTS: dict[str, str] = {"minigrid-om-1dlh": "ppo_rnd", "fetch-pick-place": "sac_her", "astoria-taxi": "gnn_her"}
@@ -229,10 +229,16 @@ def _env_method(entry: Mapping[str, Any], where: str) -> tuple[str, str]:
     return env, method
 
 
+def _placements(value: Any, key: str, example: str, where: str) -> list[str]:
+    """``value`` as a list of placement names (the cell's ``verifiers`` or ``variants``)."""
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise SuiteError(f"{where}: {key} must be a list of placements ({key} = [\"{example}\"]), got {value!r}")
+    return value
+
+
 def _verifiers(value: Any, env: str, method: str, where: str) -> tuple[str, ...]:
     allowed = VERIFIERS[AGENTS[env]]
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise SuiteError(f"{where}: verifiers must be a list of placements (verifiers = [\"sv\"]), got {value!r}")
+    value = _placements(value, "verifiers", "sv", where)
     if value and method != "baseline":
         raise SuiteError(f"{where}: verifiers {value!r} on a {method!r} cell; a verifier is evaluated on a baseline's "
                          "weights only: move them to the baseline cell or drop them")
@@ -244,8 +250,7 @@ def _verifiers(value: Any, env: str, method: str, where: str) -> tuple[str, ...]
 
 def _variants(value: Any, env: str, method: str, where: str) -> tuple[str, ...]:
     allowed = VARIANTS.get(AGENTS[env], {}).get(method, ())
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise SuiteError(f"{where}: variants must be a list of placements (variants = [\"se_visited\"]), got {value!r}")
+    value = _placements(value, "variants", "se_visited", where)
     bad = [v for v in value if v not in allowed]
     if bad:
         raise SuiteError(f"{where}: unknown variant(s) {bad} of a {method!r} cell on {env}; use {', '.join(allowed) or 'none'}")

@@ -44,6 +44,7 @@ if TYPE_CHECKING:
 __all__ = [
     "EpisodeResult",
     "GreedyPolicy",
+    "LegVisits",
     "ShortestPathPolicy",
     "WalkResult",
     "dijkstra_route",
@@ -154,6 +155,32 @@ def greedy_reference(
     return summarize([w.reached for w in walks], [w.length for w in walks], [network.shortest_length(s, t) for s, t in pairs])
 
 
+class LegVisits:
+    """How often each node was visited on the current leg of an episode (the walkers' visited set).
+
+    A new target starts a new leg (the visits are forgotten); a node counts once per arrival, so
+    steps that stay on it (a pickup or dropoff firing) do not count again.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every leg (a new episode)."""
+        self.target: int | None = None
+        self.counts: dict[int, int] = {}
+        self._last: int | None = None
+
+    def visit(self, here: int, target: int) -> dict[int, int]:
+        """Count the taxi at ``here`` on its leg to ``target``; the leg's visit counts by node."""
+        if target != self.target:
+            self.target, self.counts, self._last = target, {}, None
+        if here != self._last:
+            self.counts[here] = self.counts.get(here, 0) + 1
+            self._last = here
+        return self.counts
+
+
 class _EnvPolicy:
     """Shared plumbing: read the taxi and target from an observation; optionally fire pickup/dropoff."""
 
@@ -214,20 +241,14 @@ class GreedyPolicy(_EnvPolicy):
 
     def reset(self) -> None:
         """Forget the visits (a new episode)."""
-        self._target: int | None = None
-        self._visits: dict[int, int] = {}
-        self._last: int | None = None
+        self._legs = LegVisits()
 
     def move(self, here: int, target: int) -> int:
         """The greedy move slot from ``here`` towards ``target`` (visits counted per leg)."""
-        if target != self._target:  # a new leg: forget the visits
-            self._target, self._visits, self._last = target, {}, None
-        if here != self._last:
-            self._visits[here] = self._visits.get(here, 0) + 1
-            self._last = here
+        visits = self._legs.visit(here, target)
         if here == target:
             return 0
-        return _greedy_choice(self.network, here, target, self._visits, self.fallback)
+        return _greedy_choice(self.network, here, target, visits, self.fallback)
 
 
 class ShortestPathPolicy(_EnvPolicy):

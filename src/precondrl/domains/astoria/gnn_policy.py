@@ -9,6 +9,7 @@ import torch
 
 from precondrl.agents.goal_gnn import GoalValueNet
 from precondrl.agents.graph_tensors import GNNConfigError, GraphTensors
+from precondrl.domains.astoria.baselines import LegVisits
 from precondrl.domains.astoria.bn import target_node
 
 __all__ = ["QTablePolicy"]
@@ -52,7 +53,7 @@ class QTablePolicy:
         self.avoid_revisits = bool(avoid_revisits)
         self._tables: dict[int, np.ndarray] = {}
         self._nbr = graph.nbr.numpy()
-        self.reset()
+        self._legs = LegVisits()
 
     def precompute(self, goals: Sequence[int]) -> None:
         """Compute the tables of many goals in batches."""
@@ -85,9 +86,7 @@ class QTablePolicy:
 
     def reset(self) -> None:
         """Forget the visited set (a new episode; :func:`~precondrl.domains.astoria.baselines.run_episode` calls it)."""
-        self._leg: int | None = None
-        self._visits: dict[int, int] = {}
-        self._last: int | None = None
+        self._legs.reset()
 
     def row(self, here: int, goal: int) -> np.ndarray:
         """``(D,)`` Q of each move slot from ``here`` towards ``goal`` (invalid slots ``-inf``).
@@ -98,16 +97,12 @@ class QTablePolicy:
         row = self.table(goal)[int(here)]
         if not self.avoid_revisits:
             return row
-        here, goal = int(here), int(goal)
-        if goal != self._leg:
-            self._leg, self._visits, self._last = goal, {}, None
-        if here != self._last:  # the taxi stays put while a pickup or dropoff fires
-            self._visits[here] = self._visits.get(here, 0) + 1
-            self._last = here
+        here = int(here)
+        counts = self._legs.visit(here, int(goal))
         valid = np.isfinite(row)
         if not valid.any():  # no way out: nothing to prefer
             return row
-        visits = np.array([self._visits.get(int(j), 0) for j in self._nbr[here]])
+        visits = np.array([counts.get(int(j), 0) for j in self._nbr[here]])
         fewest = visits[valid].min()  # 0 where an unvisited neighbour is left
         return np.where(valid & (visits == fewest), row, -np.inf)
 
