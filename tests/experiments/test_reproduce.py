@@ -156,7 +156,7 @@ def test_the_paper_suite_parses_with_every_committed_row() -> None:
                     ("", "fetch-pick-place", "se"): [0, 1, 2], ("", "fetch-pick-place", "sl"): [0, 1, 2],
                     ("", "fetch-pick-place", "se_targets"): [0, 1, 2],
                     ("", "fetch-pick-place", "sl_targets"): [0, 1, 2],
-                    ("", "astoria-taxi", "sv"): [0, 1], ("", "astoria-taxi", "se"): [0, 1, 2], ("", "astoria-taxi", "sl"): [0, 1],
+                    ("", "astoria-taxi", "sv"): [0, 1, 2], ("", "astoria-taxi", "se"): [0, 1, 2], ("", "astoria-taxi", "sl"): [0, 1],
                     ("", "astoria-taxi", "sv_vin"): [0, 1, 2], ("", "astoria-taxi", "se_vin"): [0, 1, 2],
                     ("", "astoria-taxi", "sl_vin"): [0, 1, 2]}
     assert s.results == "benchmarks/results" and s.banner is None
