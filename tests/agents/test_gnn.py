@@ -149,6 +149,15 @@ def test_embedding_computed_once_per_goal_per_update(net):
     assert tr.model.forward_count - c0 == 1
 
 
+@pytest.mark.parametrize(("train_every", "rounds"), [(2, 100), (4, 50), (6, 33), (8, 25)])
+def test_train_every_below_n_envs_runs_every_due_round(net, train_every, rounds):
+    # 4 envs step in lockstep (4 env steps a round): a round every 2 env steps is two per lockstep step
+    tr = GNNHERTrainer(_tiny(steps=200, n_envs=4, learning_starts=10**6, train_every=train_every))
+    calls = []
+    tr._train_round = lambda losses: calls.append(tr.env_steps)  # type: ignore[method-assign]
+    tr.train()
+    assert tr.env_steps == 200 and len(calls) == rounds
+
 def _random_walk_success(net, trips, seed=0):
     rng = np.random.default_rng(seed)
 

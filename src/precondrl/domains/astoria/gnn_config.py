@@ -83,7 +83,8 @@ class GNNHERConfig:
     """Transitions the replay must hold before TD updates start (>= 0; P_psi trains from its first label)."""
     train_every: int = 128
     """Env steps between training rounds (>= 1); a round runs ``updates_per_train`` TD steps (and, for SL,
-    ``sl_updates_per_train`` P_psi steps)."""
+    ``sl_updates_per_train`` P_psi steps). Below ``n_envs`` (one lockstep step of every env), several
+    rounds run after each lockstep step: ``n_envs / train_every`` on average."""
     updates_per_train: int = 1
     """TD gradient steps per training round (>= 0)."""
     goals_per_batch: int = 8

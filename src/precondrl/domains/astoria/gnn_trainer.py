@@ -212,7 +212,7 @@ class GNNHERTrainer:
             if self.env_steps >= loop.next_refresh:
                 self.policy.clear()
                 loop.next_refresh += c.table_refresh
-            if self.env_steps >= loop.next_train:
+            while self.env_steps >= loop.next_train:  # a round steps n_envs envs: train_every < n_envs runs several
                 loop.next_train += c.train_every
                 self._train_round(loop.losses)
             if self.env_steps >= loop.next_log:
