@@ -158,6 +158,7 @@ def test_train_every_below_n_envs_runs_every_due_round(net, train_every, rounds)
     tr.train()
     assert tr.env_steps == 200 and len(calls) == rounds
 
+
 def _random_walk_success(net, trips, seed=0):
     rng = np.random.default_rng(seed)
 

@@ -20,7 +20,7 @@ if __name__ == "__main__":
     every, goals, run, steps = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4])
     cfg = json.loads(CELL.read_text())["agent_config"]
     cfg.update(train_every=every, goals_per_batch=goals)
-    t0 = time.process_time()
+    t0 = time.time()
     tr = GNNHERTrainer(GNNHERConfig(**cfg), run_dir=run / "agent").train(steps)
     print(json.dumps({"train_every": every, "goals_per_batch": goals, "env_steps": tr.env_steps, "updates": tr.updates,
-                      "cpu_s": round(time.process_time() - t0, 1)}))
+                      "wall_s": round(time.time() - t0, 1)}))
